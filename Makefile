@@ -1,0 +1,44 @@
+# stppc: one command for the main job (make reproduce), one for the tests (make test).
+# Both create .venv and install the project when it is missing.
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+export OMP_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS ?= 1
+export MKL_NUM_THREADS ?= 1
+
+.PHONY: help install reproduce test bench simulate compare ablate figures report check golden robustness lint clean
+
+help:
+	@echo "make reproduce  - run every stage of the paper reproduction"
+	@echo "make test       - run the test suite"
+	@echo "make bench      - benchmarks -> results/bench.parquet"
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python >= 3.11 needed)"; exit 1; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+reproduce: $(STAMP)
+	$(PY) -m pipelines.simulate out_dir=results/paper/simulate
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) -m stppc.bench
+
+simulate: $(STAMP)
+	$(PY) -m pipelines.simulate out_dir=results/paper/simulate
+
+lint: $(STAMP)
+	$(PY) -m ruff check stppc pipelines tests
+
+clean:
+	rm -rf outputs multirun results reports/build .numba_cache

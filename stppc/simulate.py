@@ -1,0 +1,115 @@
+"""Python front of the engine: run a :class:`~stppc.scenario.Problem` with the batched RK4
+kernel or with the ``solve_ivp`` reference path, and tidy the result into a table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy.integrate import solve_ivp
+
+from .engine import initial_state, observe_flat, rhs_flat, rk4_batch, rk4_batch_serial
+from .layout import (ST_AGENT, ST_CODE, ST_NSAMP, ST_TIME, STATUS_NAMES, NST, channel_names,
+                     n_channels)
+from .scenario import Problem
+
+
+@dataclass
+class Result:
+    """One run: sample times, observation channels (n_samples, N, C) and the outcome."""
+
+    t: np.ndarray
+    obs: np.ndarray
+    status: str
+    event_time: float | None
+    event_agent: int | None  # 1-based follower index
+    order: int
+
+    @property
+    def channels(self) -> list[str]:
+        return channel_names(self.order)
+
+    def channel(self, name: str) -> np.ndarray:
+        """(n_samples, N) array of one channel."""
+        return self.obs[:, :, self.channels.index(name)]
+
+    def summary(self) -> dict:
+        return {"status": self.status, "event_time": self.event_time,
+                "event_agent": self.event_agent, "n_samples": int(self.t.size)}
+
+
+def _steps(problem: Problem):
+    n_steps = int(round(problem.t_end / problem.dt))
+    stride = max(1, int(round(problem.sample_dt / problem.dt)))
+    n_samples = n_steps // stride + 1
+    return n_steps, stride, n_samples
+
+
+def _status(row, order, stride, dt, obs) -> Result:
+    code = int(row[ST_CODE])
+    ns = int(row[ST_NSAMP])
+    t = np.arange(ns) * stride * dt
+    ev_t = None if code == 0 else float(row[ST_TIME])
+    ev_a = None if code == 0 or row[ST_AGENT] < 0 else int(row[ST_AGENT]) + 1
+    return Result(t, obs[:ns], STATUS_NAMES[code], ev_t, ev_a, order)
+
+
+def run_rk4(problem: Problem, parallel: bool = True) -> list[Result]:
+    """Integrate every member of the batch with the compiled fixed-step RK4 kernel."""
+    n_steps, stride, n_samples = _steps(problem)
+    B, N = problem.batch, problem.n_agents
+    out = np.zeros((B, n_samples, N, n_channels(problem.order)))
+    status = np.zeros((B, NST))
+    kern = rk4_batch if parallel else rk4_batch_serial
+    kern(0.0, problem.dt, n_steps, stride, problem.gains, problem.agent, problem.scen,
+         problem.flags, problem.dist, problem.indptr, problem.indices, problem.weights,
+         problem.pins, out, status)
+    return [_status(status[b], problem.order, stride, problem.dt, out[b]) for b in range(B)]
+
+
+def run_solve_ivp(problem: Problem, method="LSODA", rtol=1e-8, atol=1e-10, max_step=np.inf,
+                  b: int = 0) -> Result:
+    """Integrate member ``b`` with ``scipy.integrate.solve_ivp`` through the same compiled
+    right-hand side; a terminal event stops the run at the barrier."""
+    args = problem.args(b)
+    N, n = problem.n_agents, problem.order
+    x0 = initial_state(*args, 0.0).ravel()
+    n_steps, stride, n_samples = _steps(problem)
+    t_eval = np.arange(n_samples) * stride * problem.dt
+
+    def fun(t, y):
+        return rhs_flat(t, np.ascontiguousarray(y), N, *args)[0]
+
+    def barrier(t, y):
+        return rhs_flat(t, np.ascontiguousarray(y), N, *args)[1]
+
+    barrier.terminal = True
+    barrier.direction = -1
+    sol = solve_ivp(fun, (0.0, t_eval[-1]), x0, method=method, rtol=rtol, atol=atol,
+                    t_eval=t_eval, events=barrier, max_step=max_step)
+    obs = np.array([observe_flat(t, np.ascontiguousarray(sol.y[:, k]), N, *args) for k, t in enumerate(sol.t)])
+    if obs.size == 0:
+        obs = np.zeros((0, N, n_channels(n)))
+    status, ev_t, ev_a = "ok", None, None
+    if sol.t_events[0].size:
+        status = "singular"
+        ev_t = float(sol.t_events[0][0])
+        # agent attaining the smallest margin just before the event
+        ev_a = int(np.argmin(obs[-1, :, channel_names(n).index("margin")])) + 1 if len(obs) else None
+    elif sol.status != 0 or not np.all(np.isfinite(sol.y)):
+        status = "diverged"
+        ev_t = float(sol.t[-1]) if sol.t.size else 0.0
+    return Result(sol.t, obs, status, ev_t, ev_a, n)
+
+
+def trajectories_table(result: Result, run: str | None = None) -> pd.DataFrame:
+    """Tidy trajectories, one row per (sample, agent), agents numbered from 1."""
+    ns, N, C = result.obs.shape
+    df = pd.DataFrame(result.obs.reshape(ns * N, C), columns=result.channels)
+    df.insert(0, "agent", np.tile(np.arange(1, N + 1, dtype=np.int32), ns))
+    df.insert(0, "t", np.repeat(result.t, N))
+    df["saturated"] = df["saturated"].astype(bool)
+    if run is not None:
+        df.insert(0, "run", run)
+    return df

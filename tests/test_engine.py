@@ -1,0 +1,111 @@
+import copy
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from stppc.scenario import build_problem, stack
+from stppc.simulate import run_rk4, run_solve_ivp
+
+
+def _episodes(result, agent):
+    s = result.channel("saturated")[:, agent].astype(int)
+    d = np.diff(np.r_[0, s, 0])
+    starts, ends = np.where(d == 1)[0], np.where(d == -1)[0] - 1
+    return [(result.t[a], result.t[b]) for a, b in zip(starts, ends)]
+
+
+def test_rk4_fourth_order_on_linear_system(cfg):
+    # open loop (u = 0) on a linear chain: x1' = x2 - 0.3 x1, x2' = -0.7 x2, exact solution by expm
+    cfg["controller"]["name"] = "open_loop"
+    cfg["plant"].update(kind="chain", order=2, k_sin=[0.0, 0.0], k_lin=[-0.3, -0.7],
+                        k_cub=[0.0, 0.0], input_gain=1.0)
+    cfg["disturbance"]["components"] = []
+    cfg["solver"].update(t_end=2.0)
+    cfg["controller"]["tau"] = 1.0  # the filter is irrelevant in open loop; keep its limit away
+    A = np.array([[-0.3, 1.0], [0.0, -0.7]])
+    x0 = np.array(cfg["scenario"]["initial_states"][0])
+    exact = expm(A * 2.0) @ x0
+    errs = []
+    for dt in (0.2, 0.1, 0.05):
+        cfg["solver"].update(dt=dt, sample_dt=dt)
+        r = run_rk4(build_problem(cfg))[0]
+        assert r.status == "ok"
+        xe = np.array([r.channel("x_1")[-1, 0], r.channel("x_2")[-1, 0]])
+        errs.append(np.abs(xe - exact).max())
+    ratios = np.array(errs[:-1]) / np.array(errs[1:])
+    np.testing.assert_allclose(ratios, 16.0, rtol=0.1)
+
+
+def test_rk4_matches_solve_ivp_unsaturated(cfg):
+    cfg["saturation"].update(u_min=-1e9, u_max=1e9)
+    cfg["solver"].update(dt=1e-4, sample_dt=1e-3, t_end=4.0)
+    p = build_problem(cfg)
+    a = run_rk4(p)[0]
+    b = run_solve_ivp(p, method="LSODA", rtol=1e-11, atol=1e-12)
+    assert a.status == b.status == "ok"
+    for ch in ("y", "zeta", "x_2", "d_hat_1", "d_hat_2", "theta_1", "theta_2"):
+        np.testing.assert_allclose(a.channel(ch), b.channel(ch), atol=1e-6, rtol=0, err_msg=ch)
+    # v is O(1e3) at start-up: compare relative to its scale
+    scale = np.abs(a.channel("v")).max()
+    np.testing.assert_allclose(a.channel("v") / scale, b.channel("v") / scale, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def paper_run(paper_cfg):
+    return run_rk4(build_problem(paper_cfg))[0]
+
+
+def test_paper_scenario_ok_and_inside_bounds(paper_run, paper_cfg):
+    r = paper_run
+    assert r.status == "ok"
+    t_a = paper_cfg["controller"]["T_a"]
+    after = r.t >= t_a
+    eta, lo, up = r.channel("eta"), r.channel("lower"), r.channel("upper")
+    zeta = r.channel("zeta")
+    assert np.all((lo < eta) & (eta < up))
+    # after T_a, T = 1 so eta = zeta: the error itself is inside (-P_l, P_u)
+    assert np.all((lo[after] < zeta[after]) & (zeta[after] < up[after]))
+
+
+def test_paper_scenario_saturates_near_7_and_12(paper_run):
+    for agent in (0, 2):
+        eps = [e for e in _episodes(paper_run, agent) if e[1] - e[0] > 0.05 and e[0] > 1.0]
+        assert any(s <= 8.0 and e >= 6.0 for s, e in eps), eps
+        assert any(s <= 14.0 and e >= 11.0 for s, e in eps), eps
+
+
+def test_aux_off_reaches_barrier(cfg):
+    cfg["controller"]["aux"] = False
+    r = run_rk4(build_problem(cfg))[0]
+    assert r.status == "singular"
+    assert 5.0 < r.event_time < 9.0 and r.event_agent in (1, 2, 3)
+    assert r.t[-1] <= r.event_time
+
+
+def test_batch_equals_single_runs(cfg):
+    cfgs = []
+    for c1, sat in [(52.0, 20.0), (40.0, 25.0), (60.0, 18.0), (52.0, 1e9)]:
+        c = copy.deepcopy(cfg)
+        c["controller"]["c"] = [c1, 58.0]
+        c["saturation"]["u_max"] = sat
+        c["solver"]["t_end"] = 8.0
+        cfgs.append(c)
+    batch = run_rk4(stack([build_problem(c) for c in cfgs]))
+    for c, rb in zip(cfgs, batch):
+        rs = run_rk4(build_problem(c), parallel=False)[0]
+        assert rb.status == rs.status
+        np.testing.assert_array_equal(rb.obs, rs.obs)
+
+
+def test_integrated_reading_winds_up(cfg):
+    cfg["controller"]["aux_top"] = "integrated"
+    r = run_rk4(build_problem(cfg))[0]
+    up = r.channel("upper")
+    # the top of the chain integrates |v - u|: the bounds and v grow far beyond any limit...
+    assert up[-1].max() > 1e6 * cfg["controller"]["F_0"]
+    assert np.abs(r.channel("v")).max() > 1e6
+    # ...and tracking is lost
+    late = r.t > 10
+    err = r.channel("y")[late] - r.channel("y_leader")[late]
+    assert np.sqrt((err**2).mean(axis=0)).max() > 0.3
