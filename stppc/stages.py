@@ -24,7 +24,14 @@ def run_one(cfg: dict):
 
 
 def simulate_stage(cfg: dict, out_dir, overrides=None) -> dict:
-    """Run one closed-loop simulation and write ``trajectories.parquet`` and ``run.json``."""
+    """Run one closed-loop simulation and write ``trajectories.parquet`` and ``run.json``.
+
+    A finished run with the same config hash and code fingerprint in ``out_dir`` is reused
+    (``force=true`` recomputes)."""
+    cached = tracking.reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    if cached is not None:
+        cached["reused"] = True
+        return cached
     timer = tracking.Timer()
     result = run_one(cfg)
     out = Path(out_dir)

@@ -112,3 +112,65 @@ def run_record(cfg: dict, stage: str, status: str, timer: Timer, overrides=None,
     if extra:
         rec.update(extra)
     return rec
+
+
+TERMINAL_STATUSES = ("ok", "singular", "diverged")
+
+
+def load_record(out_dir) -> dict | None:
+    """The run record in ``out_dir``, or None when absent or unreadable."""
+    from . import io
+
+    path = Path(out_dir) / RECORD_NAME
+    if not path.is_file():
+        return None
+    try:
+        return io.read_json(path)
+    except io.CorruptFileError as exc:
+        _warn(f"{exc}; recomputing")
+        return None
+
+
+def _warn(msg: str) -> None:
+    import sys
+
+    print(f"warning: {msg}", file=sys.stderr)
+
+
+def files_intact(out_dir, files) -> bool:
+    """True when every listed file exists and its parquet footer (or JSON) parses; a corrupt
+    file is reported by name."""
+    import pyarrow.parquet as pq
+
+    from . import io
+
+    for name in files or []:
+        p = Path(out_dir) / name
+        if not p.is_file():
+            return False
+        try:
+            if p.suffix == ".parquet":
+                pq.read_metadata(p)
+            elif p.suffix == ".json":
+                io.read_json(p)
+        except Exception as exc:  # noqa: BLE001 - any read failure means recompute
+            _warn(f"corrupt or truncated file {p}: {exc}; recomputing")
+            return False
+    return True
+
+
+def reusable(out_dir, cfg: dict, force: bool = False) -> dict | None:
+    """The finished record in ``out_dir`` if it was computed from the same config (hash) and
+    the same code (fingerprint) and all its files are intact; else None."""
+    if force:
+        return None
+    rec = load_record(out_dir)
+    if rec is None or rec.get("status") not in TERMINAL_STATUSES:
+        return None
+    if rec.get("config_hash") != config_hash(cfg):
+        return None
+    if rec.get("code", {}).get("fingerprint") != code_fingerprint():
+        return None
+    if not files_intact(out_dir, rec.get("files")):
+        return None
+    return rec
