@@ -1,0 +1,283 @@
+"""Figures stage: ``python -m pipelines.figures [results=... out_dir=... dpi=...]``.
+
+Reads the parquet tables (and run records) of the simulate and compare stages under
+``results`` and never simulates; draws the paper's eight figures with :mod:`stppc.figures`
+and writes each as PNG (``dpi`` >= 150) and PDF into ``out_dir`` (default
+``reports/build/figures``), plus extras (claim ledger, ablation metrics) when those tables
+exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
+``out_dir/run.json``.
+
+The stage is keyed by :func:`stage_key`: the sha256 of its input files, its own code (and
+style file), its parameters and the plotting packages' versions. With an unchanged key and
+intact files it returns the previous record and writes nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from pipelines.common import CONF_DIR, guarded, plain
+from stppc import io, tracking
+from stppc.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
+CODE = ("stppc/figures.py", "stppc/style/stppc.mplstyle", "pipelines/figures.py")
+PLOT_PACKAGES = ("matplotlib", "networkx")
+PAPER_FIGURES = tuple(f"fig{k}" for k in range(1, 9))
+FORMATS = ("png", "pdf", "svg")
+MIN_DPI = 150
+
+#: Input files of the stage, relative to ``results``, by the stage that writes them.
+INPUTS = {
+    "simulate": ("simulate/trajectories.parquet", "simulate/run.json"),
+    "compare": ("compare/trajectories.parquet", "compare/run.json"),
+    "metrics": ("compare/metrics.parquet",),
+    "claims": ("compare/claims.parquet",),
+    "ablate": ("ablate/ablation_summary.parquet",),
+}
+#: Which figures need which inputs.
+NEEDS = {"fig1": "simulate", "fig2": "simulate", "fig3": "simulate", "fig4": "simulate",
+         "fig5": "simulate", "fig6": "compare", "fig7": "simulate", "fig8": "simulate",
+         "extra_claims": "claims", "extra_ablation": "ablate"}
+#: Metrics of the ablation summary drawn as extra figures (when present).
+ABLATION_METRICS = ("rms_tracking_error", "max_abs_zeta_after_Tb", "singularity_time",
+                    "saturated_fraction", "control_energy")
+
+
+# --------------------------------------------------------------------------- caching helpers
+
+def file_digest(path) -> str:
+    """sha256 of a file's bytes."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def stage_key(inputs: dict, code, params: dict, packages=()) -> str:
+    """Cache key of a derived stage: sha256 over its input files (name and digest, or
+    ``missing``), its code files, its parameters and the versions of ``packages``.
+
+    Parameters
+    ----------
+    inputs : dict
+        Name -> path of every input the stage may read (missing files count as such).
+    code : iterable of path
+        Source files (and data files such as the style) that decide the output.
+    """
+    from importlib import metadata
+
+    h = hashlib.sha256()
+    for name in sorted(inputs):
+        p = Path(inputs[name])
+        h.update(f"in:{name}={file_digest(p) if p.is_file() else 'missing'};".encode())
+    for c in code:
+        p = Path(c)
+        h.update(f"code:{p.name}=".encode())
+        h.update(p.read_bytes())
+    h.update(json.dumps(params, sort_keys=True, default=str).encode())
+    for pkg in packages:
+        try:
+            h.update(f"{pkg}={metadata.version(pkg)};".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{pkg}=none;".encode())
+    return h.hexdigest()
+
+
+def cached_record(record_path, key: str, force: bool = False) -> dict | None:
+    """The stage record at ``record_path`` when it carries ``key`` and the files it lists
+    (relative to its directory) are intact; else None."""
+    if force:
+        return None
+    rp = Path(record_path)
+    try:
+        rec = io.read_json(rp) if rp.is_file() else None
+    except io.CorruptFileError:
+        return None
+    if rec is None or rec.get("key") != key:
+        return None
+    if not tracking.files_intact(rp.parent, rec.get("files")):
+        return None
+    return rec
+
+
+def write_bytes(data: bytes, path) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = io._tmp_path(path)
+    try:
+        tmp.write_bytes(data)
+        io._fsync_replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --------------------------------------------------------------------------- the stage
+
+def validate(cfg: dict) -> None:
+    dpi = cfg.get("dpi")
+    if isinstance(dpi, bool) or not isinstance(dpi, int) or dpi < MIN_DPI:
+        raise ConfigError("dpi", dpi, f"must be an integer >= {MIN_DPI}")
+    formats = cfg.get("formats")
+    if not formats or any(f not in FORMATS for f in formats):
+        raise ConfigError("formats", formats, f"must be a non-empty list from {list(FORMATS)}")
+
+
+def input_paths(results) -> dict:
+    r = Path(results)
+    return {rel: r / rel for files in INPUTS.values() for rel in files}
+
+
+def available(results) -> dict:
+    """Input group -> True when all its files exist."""
+    r = Path(results)
+    return {g: all((r / f).is_file() for f in files) for g, files in INPUTS.items()}
+
+
+def baseline_singularity(compare_traj, metrics=None, record=None):
+    """(time, agent) of the baseline's barrier singularity, or None when it ran to the end.
+
+    Read from the compare stage's metrics (``singularity_time`` / ``singularity_agent`` of
+    the ``ptftc`` run) when present, else from its run record (``runs`` -> ``ptftc``)."""
+    import numpy as np
+
+    if metrics is not None and {"controller", "metric", "value"} <= set(metrics.columns):
+        m = metrics[metrics["controller"] == "ptftc"]
+        t = m.loc[m["metric"] == "singularity_time", "value"].dropna()
+        t = t[np.isfinite(t)]
+        if len(t):
+            a = m.loc[m["metric"] == "singularity_agent", "value"].dropna()
+            rows = m[(m["metric"] == "singularity_time") & m["value"].notna()]
+            agent = (int(a.iloc[0]) if len(a) else
+                     int(rows["agent"].iloc[0]) if "agent" in rows and rows["agent"].iloc[0] > 0
+                     else None)
+            return float(t.min()), agent
+    for run in (record or {}).get("runs", []) if isinstance((record or {}).get("runs"), list) \
+            else (record or {}).get("runs", {}).values():
+        if run.get("controller") == "ptftc" and run.get("status") == "singular":
+            return float(run["event_time"]), run.get("event_agent")
+    return None
+
+
+def _units(sim_cfg: dict):
+    from stppc import figures
+
+    if sim_cfg.get("plant", {}).get("kind") == "pendulum":
+        return figures.PENDULUM_UNITS
+    return {"t": "s"}
+
+
+def draw(results) -> tuple[dict, dict]:
+    """Draw every figure whose inputs exist; returns (name -> Figure, name -> missing reason)."""
+    from stppc import figures
+    from stppc.scenario import build_graph
+
+    r = Path(results)
+    have = available(r)
+    figs, missing = {}, {}
+    for name, group in NEEDS.items():
+        if not have[group]:
+            missing[name] = f"needs {', '.join(INPUTS[group])} (stage {group} not run)"
+    if have["simulate"]:
+        sim = io.read_parquet(r / "simulate/trajectories.parquet")
+        sim_cfg = io.read_json(r / "simulate/run.json")["config"]
+        units = _units(sim_cfg)
+        sat = sim_cfg["saturation"]
+        g = build_graph(sim_cfg["topology"])
+        figs["fig1"] = figures.fig1_topology(g.adjacency, g.pins)
+        figs["fig2"] = figures.fig2_tracking(sim, units=units)
+        agents = figures.agents_of(sim)
+        for k, a in zip(range(3, 6), agents[:3]):
+            figs[f"fig{k}"] = figures.fig_agent(sim, a, sat["u_min"], sat["u_max"],
+                                                title=f"Follower {a} under STPPC", units=units)
+        for k in range(len(agents) + 3, 6):
+            missing[f"fig{k}"] = f"the scenario has {len(agents)} followers"
+        figs["fig7"] = figures.fig7_observer(sim, units=units)
+        figs["fig8"] = figures.fig8_auxiliary(sim, units=units)
+    if have["compare"]:
+        cmp_ = io.read_parquet(r / "compare/trajectories.parquet")
+        rec = io.read_json(r / "compare/run.json")
+        cmp_cfg = rec.get("config", {})
+        sat = cmp_cfg.get("saturation") or (io.read_json(r / "simulate/run.json")["config"]
+                                             ["saturation"] if have["simulate"] else None)
+        metrics = io.read_parquet(r / "compare/metrics.parquet") if have["metrics"] else None
+        sing = baseline_singularity(cmp_, metrics, rec)
+        st = cmp_[cmp_["controller"] == "stppc"]
+        base = cmp_[cmp_["controller"] == "ptftc"]
+        if st.empty or base.empty or sat is None:
+            missing["fig6"] = "compare/trajectories.parquet lacks an stppc or a ptftc run"
+        else:
+            agent = sing[1] if sing and sing[1] else 1
+            figs["fig6"] = figures.fig6_baseline(st, base, agent, sat["u_min"], sat["u_max"],
+                                                 singularity=sing,
+                                                 units=_units(cmp_cfg or {"plant": {}}))
+    if have["claims"]:
+        figs["extra_claims"] = figures.fig_claims(io.read_parquet(r / "compare/claims.parquet"))
+    if have["ablate"]:
+        summ = io.read_parquet(r / "ablate/ablation_summary.parquet")
+        label = "variant" if "variant" in summ.columns else "job"
+        if {"metric", "value", label} <= set(summ.columns):
+            for m in ABLATION_METRICS:
+                if (summ["metric"] == m).any():
+                    figs[f"extra_ablation_{m}"] = figures.fig_ablation(summ, m, label_col=label)
+        missing.pop("extra_ablation", None)
+    return figs, missing
+
+
+def figures_stage(cfg: dict) -> dict:
+    """Run the figures stage for the plain config ``cfg`` (keys of ``conf/figures.yaml``)."""
+    validate(cfg)
+    results, out = Path(cfg["results"]), Path(cfg["out_dir"])
+    have = available(results)
+    if not (have["simulate"] or have["compare"]):
+        raise ConfigError("results", str(results),
+                          "holds no simulate/ or compare/ tables: run those stages first")
+    params = {"dpi": cfg["dpi"], "formats": list(cfg["formats"])}
+    key = stage_key(input_paths(results), [ROOT / c for c in CODE], params, PLOT_PACKAGES)
+    cached = cached_record(out / tracking.RECORD_NAME, key, force=bool(cfg.get("force")))
+    if cached is not None:
+        return {**cached, "reused": True}
+    timer = tracking.Timer()
+    previous = tracking.load_record(out) or {}
+    logging.getLogger("fontTools").setLevel(logging.WARNING)  # PDF font subsetting chatter
+    figs, missing = draw(results)
+    from stppc.figures import render
+
+    files = []
+    for name, fig in figs.items():
+        for fmt in cfg["formats"]:
+            write_bytes(render(fig, fmt, dpi=cfg["dpi"]), out / f"{name}.{fmt}")
+            files.append(f"{name}.{fmt}")
+    for stale in set(previous.get("files") or []) - set(files):
+        (out / stale).unlink(missing_ok=True)
+    rec = {"stage": "figures", "key": key, "status": "partial" if set(PAPER_FIGURES) &
+           set(missing) else "ok", "results": str(results), "params": params,
+           "figures": sorted(figs), "missing": missing, "files": files,
+           "inputs": {rel: file_digest(p) for rel, p in input_paths(results).items()
+                      if p.is_file()},
+           "code": {**tracking.code_version(), "fingerprint": tracking.code_fingerprint()},
+           "packages": tracking.package_versions(), **timer.stop()}
+    io.write_json(rec, out / tracking.RECORD_NAME)
+    return {**rec, "reused": False}
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="figures")
+@guarded
+def main(cfg: DictConfig) -> dict:
+    rec = figures_stage(plain(cfg))
+    state = "reused" if rec["reused"] else rec["status"]
+    print(f"figures: {state}, {len(rec['figures'])} figures -> {cfg.out_dir}")
+    for name, why in sorted(rec["missing"].items()):
+        print(f"figures: missing {name}: {why}")
+    return rec
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,439 @@
+"""The paper's figures as pure functions: tables in, :class:`matplotlib.figure.Figure` out.
+
+Every function takes tidy tables with the columns of ``trajectories.parquet`` (see
+``docs/ARCHITECTURE.md``), draws with the shared style ``stppc/style/stppc.mplstyle`` and
+returns a figure without touching the file system or pyplot's global state; the figures stage
+(``pipelines/figures.py``) renders them with :func:`render` and writes the bytes.
+
+Artists that tests and readers look for carry a ``gid``: ``"saturation"`` for shaded
+saturation intervals, ``"limit"`` for the input limits, ``"bound"`` for -P_l and P_u,
+``"singularity"`` for the baseline's barrier singularity, ``"edge"`` for topology edges.
+
+Figures (paper numbering, Section 4):
+
+1. :func:`fig1_topology` communication topology;
+2. :func:`fig2_tracking` leader output and the followers' outputs;
+3. 3-5. :func:`fig_agent` control input (v, u = sat(v), eq. 2) and distributed error zeta (eq. 3)
+   with its bounds -P_l, P_u (eq. 8) of one follower;
+6. :func:`fig6_baseline` the baseline of ref. [30] (stand-in ``ptftc``) beside STPPC;
+7. :func:`fig7_observer` composite-disturbance estimate against the true value (eq. 18);
+8. :func:`fig8_auxiliary` auxiliary states L_j, U_j (eq. 9).
+
+Extras: :func:`fig_claims` (the claim ledger) and :func:`fig_ablation` (one metric across the
+ablation variants).
+"""
+
+from __future__ import annotations
+
+import io as _bytes_io
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+STYLE = Path(__file__).resolve().parent / "style" / "stppc.mplstyle"
+
+#: Units of the pendulum example of Section 4 (y = angle w, x_2 = angular rate W, u = torque).
+PENDULUM_UNITS = {"t": "s", "y": "rad", "u": "N m", "x_1": "rad", "x_2": "rad/s",
+                  "d_1": "rad/s", "d_2": "rad/s$^2$"}
+
+LEADER_COLOR = "0.15"
+SAT_COLOR = "#E69F00"
+BOUND_COLOR = "#D55E00"
+LIMIT_COLOR = "0.35"
+SING_COLOR = "#CC0000"
+
+#: The paper's figure captions (Section 4), verbatim from its extracted text, by figure.
+CAPTIONS = {
+    "fig1": "Communication topology.",
+    "fig2": "Tracking performance.",
+    "fig3": "The control input and the distributed error of follower 1 under STPPC.",
+    "fig4": "The control input and the distributed error of follower 2 under STPPC.",
+    "fig5": "The control input and the distributed error of follower 3 under STPPC.",
+    "fig6": "Input saturation occurring in the adaptive backstepping fault-tolerant control "
+            "based on practical prescribed-time stability.",
+    "fig7": "The NDO for d 1 and d 2 .",
+    "fig8": "Auxiliary system states.",
+}
+
+
+@contextmanager
+def style():
+    """Context in which the shared stppc style is active (rcParams restored afterwards)."""
+    import matplotlib.style as mstyle
+
+    with mstyle.context(str(STYLE)):
+        yield
+
+
+def _figure(nrows=1, ncols=1, size=None, **kw):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size) if size else Figure()
+    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    return fig, axes
+
+
+def render(fig, fmt: str = "png", dpi: int = 200) -> bytes:
+    """The figure encoded as ``fmt`` (png, pdf, svg) in memory, with the shared style and
+    reproducible metadata (no creation date), so the same figure gives the same bytes."""
+    buf = _bytes_io.BytesIO()
+    meta = {"CreationDate": None} if fmt == "pdf" else None
+    with style():
+        fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
+    return buf.getvalue()
+
+
+# --------------------------------------------------------------------------- helpers
+
+def order_of(traj: pd.DataFrame) -> int:
+    """System order n: the number of ``x_j`` columns."""
+    n = 0
+    while f"x_{n + 1}" in traj.columns:
+        n += 1
+    if n == 0:
+        raise ValueError("trajectory table has no x_1 column")
+    return n
+
+
+def agents_of(traj: pd.DataFrame) -> list[int]:
+    return sorted(int(a) for a in pd.unique(traj["agent"]))
+
+
+def one_agent(traj: pd.DataFrame, agent: int) -> pd.DataFrame:
+    """Rows of one follower, sorted by time."""
+    sub = traj[traj["agent"] == agent]
+    if sub.empty:
+        raise ValueError(f"no rows for agent {agent} (agents present: {agents_of(traj)})")
+    return sub.sort_values("t", kind="stable")
+
+
+def intervals(t, mask) -> list[tuple[float, float]]:
+    """Maximal runs of ``mask`` as (start, end) times; a run ends at the first sample after it
+    (or at the last sample), so a run of one sample still has a positive width."""
+    t = np.asarray(t, dtype=float)
+    m = np.asarray(mask, dtype=bool)
+    if m.size == 0 or not m.any():
+        return []
+    edges = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1)  # index of the first sample after the run
+    return [(float(t[s]), float(t[min(e, t.size - 1)])) for s, e in zip(starts, ends)]
+
+
+def shade(ax, spans, label="input saturated") -> None:
+    """Shade time intervals (gid ``saturation``); one legend entry."""
+    for k, (a, b) in enumerate(spans):
+        ax.axvspan(a, b, color=SAT_COLOR, alpha=0.25, lw=0, gid="saturation",
+                   label=label if k == 0 else "_nolegend_")
+
+
+def _unit(units, key):
+    u = (units or {}).get(key)
+    return f" [{u}]" if u else ""
+
+
+def _limit_of(limit, agent):
+    """A saturation limit given as a scalar or one value per agent (1-based agent)."""
+    if np.ndim(limit) == 0:
+        return float(limit)
+    return float(np.asarray(limit, dtype=float)[agent - 1])
+
+
+def legend_right(ax, **kw):
+    """Legend outside the axes on the right (constrained layout makes room for it)."""
+    return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kw)
+
+
+def _tlabel(ax, units):
+    ax.set_xlabel(f"time $t${_unit(units, 't')}")
+
+
+# --------------------------------------------------------------------------- figure 1
+
+def fig1_topology(adjacency, pins, title="Communication topology"):
+    """Figure 1: leader 0 and followers 1..N as a directed weighted graph.
+
+    Parameters
+    ----------
+    adjacency : array-like or scipy.sparse matrix, shape (N, N)
+        ``a_ij > 0``: follower i receives y_j (drawn as an arrow j -> i labelled a_ij).
+    pins : array-like, shape (N,)
+        ``b_i > 0``: follower i receives the leader (arrow 0 -> i labelled b_i).
+    """
+    import networkx as nx
+    import scipy.sparse as sp
+
+    a = sp.coo_matrix(adjacency)
+    b = np.asarray(pins, dtype=float)
+    n = b.size
+    g = nx.DiGraph()
+    g.add_node(0)
+    g.add_nodes_from(range(1, n + 1))
+    for i in np.flatnonzero(b > 0):
+        g.add_edge(0, int(i) + 1, weight=float(b[i]), kind="pin")
+    for i, j, w in zip(a.row, a.col, a.data):
+        if w > 0:
+            g.add_edge(int(j) + 1, int(i) + 1, weight=float(w), kind="neighbour")
+    depth = nx.single_source_shortest_path_length(g, 0)
+    for node in g.nodes:
+        g.nodes[node]["layer"] = depth.get(node, max(depth.values()) + 1)
+    pos = nx.multipartite_layout(g, subset_key="layer", align="vertical")
+
+    with style():
+        size = (max(4.0, 1.4 + 1.2 * (max(depth.values()) + 1)), max(3.0, 0.9 * n))
+        fig, axes = _figure(size=size)
+        ax = axes[0, 0]
+        ax.set_axis_off()
+        ax.grid(False)
+        colors = [LEADER_COLOR if v == 0 else "#0072B2" for v in g.nodes]
+        nx.draw_networkx_nodes(g, pos, ax=ax, node_color=colors, node_size=700)
+        nx.draw_networkx_labels(g, pos, ax=ax, font_color="white", font_size=10,
+                                labels={v: str(v) for v in g.nodes})
+        ax.annotate("leader", pos[0], xytext=(0, -22), textcoords="offset points",
+                    ha="center", va="top", fontsize=8)
+        style_ = "arc3,rad=0.18"
+        arrows = nx.draw_networkx_edges(g, pos, ax=ax, arrows=True, arrowsize=16, node_size=700,
+                                        connectionstyle=style_, width=1.3,
+                                        edge_color=["0.2" if d["kind"] == "pin" else "#0072B2"
+                                                    for *_, d in g.edges(data=True)])
+        for arr in arrows:
+            arr.set_gid("edge")
+        labels = {(u, v): (f"$b_{{{v}}}={d['weight']:g}$" if d["kind"] == "pin"
+                           else f"$a_{{{v}{u}}}={d['weight']:g}$")
+                  for u, v, d in g.edges(data=True)}
+        nx.draw_networkx_edge_labels(g, pos, edge_labels=labels, ax=ax, font_size=8,
+                                     connectionstyle=style_, bbox={"fc": "white", "lw": 0})
+        ax.set_title(title)
+        ax.margins(0.15)
+    return fig
+
+
+# --------------------------------------------------------------------------- figure 2
+
+def fig2_tracking(traj: pd.DataFrame, units=PENDULUM_UNITS):
+    """Figure 2: leader output y_0 and followers' outputs y_i (top), tracking errors
+    y_i - y_0 (bottom)."""
+    with style():
+        fig, axes = _figure(2, 1, size=(7.0, 5.0), sharex=True,
+                            gridspec_kw={"height_ratios": [2, 1]})
+        top, bot = axes[0, 0], axes[1, 0]
+        first = one_agent(traj, agents_of(traj)[0])
+        top.plot(first["t"], first["y_leader"], color=LEADER_COLOR, ls="--", lw=1.6,
+                 label="leader $y_0$")
+        for a in agents_of(traj):
+            d = one_agent(traj, a)
+            top.plot(d["t"], d["y"], label=f"follower $y_{{{a}}}$")
+            bot.plot(d["t"], d["y"] - d["y_leader"], label=f"$y_{{{a}}} - y_0$")
+        top.set_ylabel(f"output{_unit(units, 'y')}")
+        bot.set_ylabel(f"$y_i - y_0${_unit(units, 'y')}")
+        top.set_title("Tracking of the leader")
+        legend_right(top)
+        legend_right(bot)
+        _tlabel(bot, units)
+    return fig
+
+
+# --------------------------------------------------------------------------- figures 3-5
+
+def _error_panel(ax, d, spans, zoom=False, title=None, units=PENDULUM_UNITS):
+    shade(ax, spans)
+    ax.plot(d["t"], d["upper"], color=BOUND_COLOR, ls="--", gid="bound", label="$P_u$")
+    ax.plot(d["t"], d["lower"], color=BOUND_COLOR, ls=":", gid="bound", label="$-P_l$")
+    ax.plot(d["t"], d["zeta"], color="#0072B2", label=r"$\zeta$")
+    ax.set_ylabel(rf"$\zeta${_unit(units, 'y')}")
+    if zoom:
+        z = d["zeta"].to_numpy()
+        lo, hi = float(np.nanmin(z)), float(np.nanmax(z))
+        pad = 0.25 * max(hi - lo, 1e-3)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.set_title("zoom on the error (bounds may leave the axis)", fontsize=8, loc="left")
+    elif title:
+        ax.set_title(title)
+
+
+def _input_panel(ax, d, spans, u_min, u_max, units=PENDULUM_UNITS, label=""):
+    shade(ax, spans)
+    ax.plot(d["t"], d["v"], color="0.45", ls="--", lw=1.0, label=f"$v${label}")
+    ax.plot(d["t"], d["u"], color="#0072B2", label=f"$u = \\mathrm{{sat}}(v)${label}")
+    ax.axhline(u_max, color=LIMIT_COLOR, ls="-.", lw=0.9, gid="limit",
+               label=f"$u_{{max}} = {u_max:g}$")
+    ax.axhline(u_min, color=LIMIT_COLOR, ls=(0, (1, 1)), lw=0.9, gid="limit",
+               label=f"$u_{{min}} = {u_min:g}$")
+    span = u_max - u_min
+    ax.set_ylim(u_min - 0.6 * span, u_max + 0.6 * span)
+    v = d["v"].to_numpy()
+    lo, hi = ax.get_ylim()
+    off = (v < lo) | (v > hi)
+    if off.any():
+        k = int(np.argmax(np.abs(v)))
+        ax.annotate(f"$v$ off scale: peak {v[k]:.4g} at $t$ = {d['t'].iloc[k]:.3g} s",
+                    xy=(0.99, 0.04), xycoords="axes fraction", ha="right", fontsize=7,
+                    color="0.3")
+    ax.set_ylabel(f"control input{_unit(units, 'u')}")
+
+
+def fig_agent(traj: pd.DataFrame, agent: int, u_min, u_max, title=None,
+              units=PENDULUM_UNITS):
+    """Figures 3-5: one follower's control input and distributed error.
+
+    Three panels sharing the time axis: (a) designed input v and applied input u = sat(v)
+    (eq. 2) with the limits; (b) distributed error zeta (eq. 3) between -P_l and P_u (eq. 8);
+    (c) the same error zoomed to its own range. Saturation intervals (``saturated``) are
+    shaded in every panel.
+
+    Parameters
+    ----------
+    u_min, u_max : float or sequence
+        Saturation limits (scalar or one per agent, as in the config).
+    """
+    d = one_agent(traj, agent)
+    spans = intervals(d["t"], d["saturated"])
+    lo, hi = _limit_of(u_min, agent), _limit_of(u_max, agent)
+    with style():
+        fig, axes = _figure(3, 1, size=(7.0, 6.6), sharex=True,
+                            gridspec_kw={"height_ratios": [1.2, 1.2, 1]})
+        _input_panel(axes[0, 0], d, spans, lo, hi, units)
+        axes[0, 0].set_title(title or f"Follower {agent} under STPPC")
+        legend_right(axes[0, 0])
+        _error_panel(axes[1, 0], d, spans, units=units)
+        legend_right(axes[1, 0])
+        _error_panel(axes[2, 0], d, spans, zoom=True, units=units)
+        _tlabel(axes[2, 0], units)
+    return fig
+
+
+# --------------------------------------------------------------------------- figure 6
+
+def fig6_baseline(stppc: pd.DataFrame, baseline: pd.DataFrame, agent: int, u_min, u_max,
+                  singularity: tuple[float, int] | None = None, units=PENDULUM_UNITS,
+                  names=("STPPC", "baseline ptftc (stand-in for ref. [30])")):
+    """Figure 6: the baseline's input and error with its fixed bounds beside STPPC's, for one
+    follower; the baseline's barrier singularity (time, agent) is marked where it happens.
+
+    Parameters
+    ----------
+    stppc, baseline : DataFrame
+        Trajectory tables of the two controllers on the same scenario.
+    singularity : (time, agent) or None
+        The recorded singularity of the baseline run (None when it ran to the end).
+    """
+    with style():
+        fig, axes = _figure(2, 2, size=(10.0, 5.6), sharex=True)
+        for col, (tab, name) in enumerate(zip((stppc, baseline), names)):
+            d = one_agent(tab, agent)
+            spans = intervals(d["t"], d["saturated"])
+            _input_panel(axes[0, col], d, spans, _limit_of(u_min, agent),
+                         _limit_of(u_max, agent), units)
+            axes[0, col].set_title(f"{name}: follower {agent}")
+            _error_panel(axes[1, col], d, spans, units=units)
+            _tlabel(axes[1, col], units)
+        legend_right(axes[0, 1], fontsize=7)
+        t_end = max(stppc["t"].max(), baseline["t"].max())
+        for ax in axes.ravel():
+            ax.set_xlim(0.0, t_end)
+        if singularity is not None:
+            t_s, a_s = singularity
+            for row in (0, 1):
+                ax = axes[row, 1]
+                ax.axvline(t_s, color=SING_COLOR, lw=1.4, gid="singularity",
+                           label="_nolegend_" if row == 0 else
+                           f"singularity $t$ = {t_s:.3f} s (follower {a_s})")
+            d = one_agent(baseline, a_s)
+            last = d.iloc[-1]
+            axes[1, 1].plot([last["t"]], [last["zeta"]], marker="X", ms=9, color=SING_COLOR,
+                            ls="none", gid="singularity", label="_nolegend_")
+        legend_right(axes[1, 1], fontsize=7)
+    return fig
+
+
+# --------------------------------------------------------------------------- figure 7
+
+def fig7_observer(traj: pd.DataFrame, orders=None, units=PENDULUM_UNITS):
+    """Figure 7: estimated composite disturbance d_hat_j (dashed) against the true d_true_j
+    (solid) of every follower, one panel per order j (default all j = 1..n)."""
+    orders = list(orders or range(1, order_of(traj) + 1))
+    with style():
+        fig, axes = _figure(len(orders), 1, size=(7.0, 2.4 * len(orders) + 0.6), sharex=True)
+        for r, j in enumerate(orders):
+            ax = axes[r, 0]
+            for k, a in enumerate(agents_of(traj)):
+                d = one_agent(traj, a)
+                c = f"C{k}"
+                ax.plot(d["t"], d[f"d_true_{j}"], color=c, lw=1.6, alpha=0.8,
+                        label=f"$d_{{{a},{j}}}$ true")
+                ax.plot(d["t"], d[f"d_hat_{j}"], color=c, ls="--", lw=1.0,
+                        label=rf"$\hat d_{{{a},{j}}}$ estimate")
+            ax.set_ylabel(f"$d_{{{j}}}${_unit(units, f'd_{j}')}")
+            ax.set_title(f"composite disturbance, order $j = {j}$", loc="left")
+            legend_right(ax, fontsize=7)
+        _tlabel(axes[-1, 0], units)
+    return fig
+
+
+# --------------------------------------------------------------------------- figure 8
+
+def fig8_auxiliary(traj: pd.DataFrame, units=PENDULUM_UNITS):
+    """Figure 8: auxiliary states L_j (left) and U_j (right) of eq. (9), j = 1..n, one line
+    per follower."""
+    n = order_of(traj)
+    with style():
+        fig, axes = _figure(n, 2, size=(9.0, 2.3 * n + 0.6), sharex=True)
+        for j in range(1, n + 1):
+            for col, name in enumerate(("L", "U")):
+                ax = axes[j - 1, col]
+                for a in agents_of(traj):
+                    d = one_agent(traj, a)
+                    ax.plot(d["t"], d[f"{name}_{j}"], label=f"${name}_{{{a},{j}}}$")
+                ax.set_ylabel(f"${name}_{{{j}}}${_unit(units, f'x_{j}')}")
+                legend_right(ax, fontsize=7)
+        axes[0, 0].set_title("lower-bound states $L_j$", loc="left")
+        axes[0, 1].set_title("upper-bound states $U_j$", loc="left")
+        for col in (0, 1):
+            _tlabel(axes[-1, col], units)
+    return fig
+
+
+# --------------------------------------------------------------------------- extras
+
+VERDICT_COLORS = {"reproduced": "#009E73", "reproduced under assumption": "#E69F00",
+                  "not reproduced": "#D55E00"}
+
+
+def fig_claims(claims: pd.DataFrame):
+    """The claim ledger as a chart: one row per claim, coloured by verdict."""
+    with style():
+        n = len(claims)
+        fig, axes = _figure(size=(7.5, 0.45 * n + 1.0))
+        ax = axes[0, 0]
+        ax.grid(False)
+        for k, row in enumerate(claims.itertuples(index=False)):
+            y = n - 1 - k
+            ax.barh(y, 1.0, color=VERDICT_COLORS.get(row.verdict, "0.6"), gid="verdict")
+            ax.text(0.02, y, f"{row.claim_id}: {row.verdict}", va="center", fontsize=8)
+        ax.set_yticks(range(n))
+        ax.set_yticklabels([str(c) for c in claims["claim_id"]][::-1])
+        ax.set_xticks([])
+        ax.set_xlim(0, 1)
+        ax.set_title("Claim ledger (claims.parquet)")
+    return fig
+
+
+def fig_ablation(summary: pd.DataFrame, metric: str, label_col: str = "variant",
+                 value_col: str = "value", agent=None):
+    """One metric across the ablation jobs (bar per job; agent 0 or the mean over agents)."""
+    d = summary[summary["metric"] == metric]
+    if agent is not None and "agent" in d.columns:
+        d = d[d["agent"] == agent]
+    vals = d.groupby(label_col, sort=True)[value_col].mean()
+    with style():
+        fig, axes = _figure(size=(7.0, 0.35 * len(vals) + 1.2))
+        ax = axes[0, 0]
+        ax.barh(range(len(vals)), vals.to_numpy(), color="#0072B2", gid="ablation")
+        ax.set_yticks(range(len(vals)))
+        ax.set_yticklabels(vals.index.astype(str))
+        unit = d["unit"].iloc[0] if "unit" in d.columns and len(d) else ""
+        ax.set_xlabel(f"{metric}" + (f" [{unit}]" if unit else ""))
+        ax.set_title(f"Ablation: {metric}")
+    return fig

@@ -1,0 +1,144 @@
+"""Figure functions on small synthetic tables: artists (lines, labels, shaded intervals,
+markers), not pixels."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from stppc import figures
+
+T = np.linspace(0.0, 2.0, 201)
+
+
+def sat1(t):
+    """Agent 1 saturates on [0.5, 0.8) and [1.5, 1.6); the others never."""
+    return ((t >= 0.5) & (t < 0.8)) | ((t >= 1.5) & (t < 1.6))
+
+
+def synthetic(n_agents=2, order=2, t=T, controller=None):
+    rows = []
+    for a in range(1, n_agents + 1):
+        zeta = 0.5 * a * np.exp(-t)
+        F = 1.0 + 0.1 * a + 0.0 * t
+        v = 30.0 * np.sin(3 * t) * (a == 1)
+        d = {"t": t, "agent": np.full(t.size, a, dtype=np.int32), "y": np.sin(t) + zeta,
+             "y_leader": np.sin(t), "zeta": zeta, "eta": zeta, "lower": -F, "upper": F,
+             "v": v, "u": np.clip(v, -20, 20), "saturated": sat1(t) if a == 1 else t < 0}
+        for j in range(1, order + 1):
+            d[f"x_{j}"] = np.cos(j * t)
+            d[f"d_true_{j}"] = 0.1 * j * np.sin(t)
+            d[f"d_hat_{j}"] = 0.1 * j * np.sin(t - 0.05)
+            d[f"L_{j}"] = 0.2 * j * a * t
+            d[f"U_{j}"] = 0.3 * j * a * t
+        rows.append(pd.DataFrame(d))
+    out = pd.concat(rows, ignore_index=True).sort_values(["t", "agent"], kind="stable")
+    if controller:
+        out.insert(0, "controller", controller)
+    return out
+
+
+def labels(ax):
+    return [ln.get_label() for ln in ax.get_lines()]
+
+
+def gid_count(ax, gid):
+    return sum(1 for a in ax.get_children() if a.get_gid() == gid)
+
+
+def test_intervals_runs_and_edges():
+    t = np.arange(8) * 0.1
+    m = np.array([1, 1, 0, 0, 1, 0, 0, 1], bool)
+    np.testing.assert_allclose(figures.intervals(t, m), [(0.0, 0.2), (0.4, 0.5), (0.7, 0.7)],
+                               atol=1e-12)
+    assert figures.intervals(t, np.zeros(8, bool)) == []
+
+
+def test_fig1_topology_edges_and_labels():
+    adj = np.array([[0, 0, 0], [1.0, 0, 0], [0, 2.5, 0]])
+    pins = [1.0, 0.0, 1.0]
+    fig = figures.fig1_topology(adj, pins)
+    ax = fig.axes[0]
+    assert gid_count(ax, "edge") == 4  # 0->1, 0->3, 1->2, 2->3
+    texts = {t.get_text() for t in ax.texts}
+    assert {"0", "1", "2", "3", "leader"} <= texts
+    assert "$a_{32}=2.5$" in texts and "$b_{1}=1$" in texts and "$b_{3}=1$" in texts
+    assert not any("b_{2}" in s for s in texts)
+
+
+def test_fig2_tracking_lines():
+    fig = figures.fig2_tracking(synthetic(3))
+    top, bot = fig.axes[:2]
+    assert labels(top) == ["leader $y_0$", "follower $y_{1}$", "follower $y_{2}$",
+                           "follower $y_{3}$"]
+    assert len(bot.get_lines()) == 3
+    np.testing.assert_allclose(bot.get_lines()[1].get_ydata(), 1.0 * np.exp(-T), atol=1e-12)
+    assert "[s]" in bot.get_xlabel() and "[rad]" in top.get_ylabel()
+
+
+def test_fig_agent_limits_bounds_and_shading():
+    fig = figures.fig_agent(synthetic(), 1, u_min=-20.0, u_max=[20.0, 25.0])
+    top, mid, zoom = fig.axes[:3]
+    assert gid_count(top, "limit") == 2
+    ys = sorted(ln.get_ydata()[0] for ln in top.get_lines() if ln.get_gid() == "limit")
+    assert ys == [-20.0, 20.0]  # per-agent u_max picks agent 1's value
+    for ax in (top, mid, zoom):
+        assert gid_count(ax, "saturation") == 2  # two saturation intervals of agent 1
+    assert gid_count(mid, "bound") == 2
+    assert {"$v$", "$u = \\mathrm{sat}(v)$"} <= set(labels(top))
+    assert {"$P_u$", "$-P_l$", r"$\zeta$"} <= set(labels(mid))
+    lo, hi = zoom.get_ylim()
+    assert lo < 0.0 and hi < 1.0  # zoom follows zeta (0..0.5), not the bounds (+-1.1)
+    fig2 = figures.fig_agent(synthetic(), 2, -20.0, 20.0)
+    assert gid_count(fig2.axes[0], "saturation") == 0
+
+
+def test_fig6_baseline_marks_singularity():
+    st = synthetic(controller="stppc")
+    cut = T <= 1.2
+    base = synthetic(t=T[cut], controller="ptftc")
+    fig = figures.fig6_baseline(st, base, 1, -20, 20, singularity=(1.2, 1))
+    axes = fig.axes
+    assert sum(gid_count(ax, "singularity") for ax in axes[0::2]) == 0  # STPPC column (left)
+    marks = [a for ax in axes for a in ax.get_lines() if a.get_gid() == "singularity"]
+    assert len(marks) == 3  # a vertical line in both baseline panels and an X at the end
+    x_mark = next(m for m in marks if m.get_marker() == "X")
+    np.testing.assert_allclose(x_mark.get_xdata(), [1.2], atol=1e-12)
+    assert any("singularity" in t.get_text() for ax in axes for leg in [ax.get_legend()]
+               if leg for t in leg.get_texts())
+    nosing = figures.fig6_baseline(st, st, 1, -20, 20, singularity=None)
+    assert sum(gid_count(ax, "singularity") for ax in nosing.axes) == 0
+
+
+def test_fig7_observer_panels_per_order():
+    fig = figures.fig7_observer(synthetic(2, order=3))
+    assert len(fig.axes) == 3
+    labs = labels(fig.axes[1])
+    assert "$d_{1,2}$ true" in labs and r"$\hat d_{2,2}$ estimate" in labs and len(labs) == 4
+
+
+def test_fig8_auxiliary_grid():
+    fig = figures.fig8_auxiliary(synthetic(3))
+    assert len(fig.axes) == 4
+    assert labels(fig.axes[0]) == ["$L_{1,1}$", "$L_{2,1}$", "$L_{3,1}$"]
+    assert labels(fig.axes[3]) == ["$U_{1,2}$", "$U_{2,2}$", "$U_{3,2}$"]
+
+
+def test_extras_and_render():
+    claims = pd.DataFrame({"claim_id": ["C1", "C2"], "verdict": ["reproduced",
+                                                                 "not reproduced"]})
+    fig = figures.fig_claims(claims)
+    assert gid_count(fig.axes[0], "verdict") == 2
+    summ = pd.DataFrame({"variant": ["a", "a", "b"], "metric": ["m"] * 3,
+                         "value": [1.0, 3.0, 5.0], "unit": ["s"] * 3, "agent": [1, 2, 1]})
+    ab = figures.fig_ablation(summ, "m")
+    bars = [p.get_width() for p in ab.axes[0].patches if p.get_gid() == "ablation"]
+    np.testing.assert_allclose(bars, [2.0, 5.0], atol=1e-12)
+    png = figures.render(ab, "png", dpi=150)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    pdf1, pdf2 = figures.render(ab, "pdf"), figures.render(ab, "pdf")
+    assert pdf1.startswith(b"%PDF") and pdf1 == pdf2  # no creation date: reproducible bytes
+
+
+def test_missing_agent_is_an_error():
+    with pytest.raises(ValueError, match="agent 7"):
+        figures.fig_agent(synthetic(), 7, -1, 1)
