@@ -25,8 +25,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# simulate, compare, ablate, figures, report in one process; unchanged stages are reused.
+# Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25"
 reproduce: $(STAMP)
-	$(PY) -m pipelines.simulate out_dir=results/paper/simulate
+	$(PY) -m pipelines.reproduce $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -36,6 +38,12 @@ bench: $(STAMP)
 
 simulate: $(STAMP)
 	$(PY) -m pipelines.simulate out_dir=results/paper/simulate
+
+figures: $(STAMP)
+	$(PY) -m pipelines.figures
+
+report: $(STAMP)
+	$(PY) -m pipelines.report
 
 lint: $(STAMP)
 	$(PY) -m ruff check stppc pipelines tests

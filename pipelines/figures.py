@@ -32,6 +32,10 @@ PLOT_PACKAGES = ("matplotlib", "networkx")
 PAPER_FIGURES = tuple(f"fig{k}" for k in range(1, 9))
 FORMATS = ("png", "pdf", "svg")
 MIN_DPI = 150
+#: Run-record keys that do not change any figure (when, where and by which code version a run
+#: was computed; the figures depend on the tables and the config only).
+VOLATILE_KEYS = ("start", "end", "wall_time_s", "pid", "host", "job", "env", "code",
+                 "packages", "overrides", "reused", "metrics")
 
 #: Input files of the stage, relative to ``results``, by the stage that writes them.
 INPUTS = {
@@ -58,7 +62,17 @@ def file_digest(path) -> str:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
-def stage_key(inputs: dict, code, params: dict, packages=()) -> str:
+def json_digest(path, drop=()) -> str:
+    """sha256 of a JSON record's canonical form without the keys ``drop`` (for run records:
+    times, host and code version, which change when a run is recomputed to the same result)."""
+    rec = io.read_json(path)
+    if isinstance(rec, dict):
+        rec = {k: v for k, v in rec.items() if k not in drop}
+    blob = json.dumps(rec, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def stage_key(inputs: dict, code, params: dict, packages=(), drop=()) -> str:
     """Cache key of a derived stage: sha256 over its input files (name and digest, or
     ``missing``), its code files, its parameters and the versions of ``packages``.
 
@@ -68,13 +82,21 @@ def stage_key(inputs: dict, code, params: dict, packages=()) -> str:
         Name -> path of every input the stage may read (missing files count as such).
     code : iterable of path
         Source files (and data files such as the style) that decide the output.
+    drop : iterable of str
+        Keys of JSON inputs that do not change the output (see :func:`json_digest`).
     """
     from importlib import metadata
 
     h = hashlib.sha256()
     for name in sorted(inputs):
         p = Path(inputs[name])
-        h.update(f"in:{name}={file_digest(p) if p.is_file() else 'missing'};".encode())
+        if not p.is_file():
+            digest = "missing"
+        elif drop and p.suffix == ".json":
+            digest = json_digest(p, drop)
+        else:
+            digest = file_digest(p)
+        h.update(f"in:{name}={digest};".encode())
     for c in code:
         p = Path(c)
         h.update(f"code:{p.name}=".encode())
@@ -141,29 +163,36 @@ def available(results) -> dict:
     return {g: all((r / f).is_file() for f in files) for g, files in INPUTS.items()}
 
 
-def baseline_singularity(compare_traj, metrics=None, record=None):
+def _runs(record):
+    """The per-run entries of a compare run record (a dict by run name or a list)."""
+    runs = (record or {}).get("runs") or []
+    return list(runs.values()) if isinstance(runs, dict) else list(runs)
+
+
+def baseline_singularity(metrics=None, record=None):
     """(time, agent) of the baseline's barrier singularity, or None when it ran to the end.
 
-    Read from the compare stage's metrics (``singularity_time`` / ``singularity_agent`` of
-    the ``ptftc`` run) when present, else from its run record (``runs`` -> ``ptftc``)."""
+    From the compare stage's metrics (``singularity_time`` and ``singularity_agent`` of the
+    ``ptftc`` run) when they hold it, else from its run record (``runs`` with ``controller``,
+    ``status``, ``event_time``, ``event_agent``). The agent may be None when not recorded."""
     import numpy as np
 
+    t = agent = None
     if metrics is not None and {"controller", "metric", "value"} <= set(metrics.columns):
         m = metrics[metrics["controller"] == "ptftc"]
-        t = m.loc[m["metric"] == "singularity_time", "value"].dropna()
-        t = t[np.isfinite(t)]
-        if len(t):
-            a = m.loc[m["metric"] == "singularity_agent", "value"].dropna()
-            rows = m[(m["metric"] == "singularity_time") & m["value"].notna()]
-            agent = (int(a.iloc[0]) if len(a) else
-                     int(rows["agent"].iloc[0]) if "agent" in rows and rows["agent"].iloc[0] > 0
-                     else None)
-            return float(t.min()), agent
-    for run in (record or {}).get("runs", []) if isinstance((record or {}).get("runs"), list) \
-            else (record or {}).get("runs", {}).values():
+        st = m[(m["metric"] == "singularity_time") & np.isfinite(m["value"])]
+        if len(st):
+            t = float(st["value"].min())
+            sa = m.loc[m["metric"] == "singularity_agent", "value"].dropna()
+            if len(sa):
+                agent = int(sa.iloc[0])
+            elif "agent" in st.columns and int(st["agent"].iloc[0]) > 0:
+                agent = int(st.loc[st["value"].idxmin(), "agent"])
+    for run in _runs(record):
         if run.get("controller") == "ptftc" and run.get("status") == "singular":
-            return float(run["event_time"]), run.get("event_agent")
-    return None
+            t = float(run["event_time"]) if t is None else t
+            agent = run.get("event_agent") if agent is None else agent
+    return None if t is None else (t, agent)
 
 
 def _units(sim_cfg: dict):
@@ -208,7 +237,7 @@ def draw(results) -> tuple[dict, dict]:
         sat = cmp_cfg.get("saturation") or (io.read_json(r / "simulate/run.json")["config"]
                                              ["saturation"] if have["simulate"] else None)
         metrics = io.read_parquet(r / "compare/metrics.parquet") if have["metrics"] else None
-        sing = baseline_singularity(cmp_, metrics, rec)
+        sing = baseline_singularity(metrics, rec)
         st = cmp_[cmp_["controller"] == "stppc"]
         base = cmp_[cmp_["controller"] == "ptftc"]
         if st.empty or base.empty or sat is None:
@@ -216,7 +245,7 @@ def draw(results) -> tuple[dict, dict]:
         else:
             agent = sing[1] if sing and sing[1] else 1
             figs["fig6"] = figures.fig6_baseline(st, base, agent, sat["u_min"], sat["u_max"],
-                                                 singularity=sing,
+                                                 singularity=sing and (sing[0], agent),
                                                  units=_units(cmp_cfg or {"plant": {}}))
     if have["claims"]:
         figs["extra_claims"] = figures.fig_claims(io.read_parquet(r / "compare/claims.parquet"))
@@ -240,7 +269,8 @@ def figures_stage(cfg: dict) -> dict:
         raise ConfigError("results", str(results),
                           "holds no simulate/ or compare/ tables: run those stages first")
     params = {"dpi": cfg["dpi"], "formats": list(cfg["formats"])}
-    key = stage_key(input_paths(results), [ROOT / c for c in CODE], params, PLOT_PACKAGES)
+    key = stage_key(input_paths(results), [ROOT / c for c in CODE], params, PLOT_PACKAGES,
+                    drop=VOLATILE_KEYS)
     cached = cached_record(out / tracking.RECORD_NAME, key, force=bool(cfg.get("force")))
     if cached is not None:
         return {**cached, "reused": True}

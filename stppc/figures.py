@@ -237,7 +237,9 @@ def fig2_tracking(traj: pd.DataFrame, units=PENDULUM_UNITS):
 
 # --------------------------------------------------------------------------- figures 3-5
 
-def _error_panel(ax, d, spans, zoom=False, title=None, units=PENDULUM_UNITS):
+def _error_panel(ax, d, spans, zoom=False, title=None, units=PENDULUM_UNITS, zoom_from=None):
+    """zeta between -P_l and P_u; ``zoom``: y-limits from zeta's own range (over
+    t >= ``zoom_from`` when given), so the bounds may leave the axis."""
     shade(ax, spans)
     ax.plot(d["t"], d["upper"], color=BOUND_COLOR, ls="--", gid="bound", label="$P_u$")
     ax.plot(d["t"], d["lower"], color=BOUND_COLOR, ls=":", gid="bound", label="$-P_l$")
@@ -245,10 +247,14 @@ def _error_panel(ax, d, spans, zoom=False, title=None, units=PENDULUM_UNITS):
     ax.set_ylabel(rf"$\zeta${_unit(units, 'y')}")
     if zoom:
         z = d["zeta"].to_numpy()
+        if zoom_from is not None and (d["t"] >= zoom_from).any():
+            z = z[d["t"].to_numpy() >= zoom_from]
         lo, hi = float(np.nanmin(z)), float(np.nanmax(z))
         pad = 0.25 * max(hi - lo, 1e-3)
         ax.set_ylim(lo - pad, hi + pad)
-        ax.set_title("zoom on the error (bounds may leave the axis)", fontsize=8, loc="left")
+        since = f" for $t \\geq$ {zoom_from:.3g} s" if zoom_from is not None else ""
+        ax.set_title(f"zoom on the error{since} (bounds may leave the axis)", fontsize=8,
+                     loc="left")
     elif title:
         ax.set_title(title)
 
@@ -308,7 +314,7 @@ def fig_agent(traj: pd.DataFrame, agent: int, u_min, u_max, title=None,
 
 def fig6_baseline(stppc: pd.DataFrame, baseline: pd.DataFrame, agent: int, u_min, u_max,
                   singularity: tuple[float, int] | None = None, units=PENDULUM_UNITS,
-                  names=("STPPC", "baseline ptftc (stand-in for ref. [30])")):
+                  names=("STPPC", "baseline ptftc (stand-in for ref. [30])"), zoom_from=None):
     """Figure 6: the baseline's input and error with its fixed bounds beside STPPC's, for one
     follower; the baseline's barrier singularity (time, agent) is marked where it happens.
 
@@ -318,9 +324,15 @@ def fig6_baseline(stppc: pd.DataFrame, baseline: pd.DataFrame, agent: int, u_min
         Trajectory tables of the two controllers on the same scenario.
     singularity : (time, agent) or None
         The recorded singularity of the baseline run (None when it ran to the end).
+    zoom_from : float or None
+        Start of the zoomed error panels (third row); default half the baseline's duration,
+        after its start-up transient.
     """
+    if zoom_from is None:
+        zoom_from = 0.5 * float(baseline["t"].max())
     with style():
-        fig, axes = _figure(2, 2, size=(10.0, 5.6), sharex=True)
+        fig, axes = _figure(3, 2, size=(10.0, 7.4), sharex=True,
+                            gridspec_kw={"height_ratios": [1.2, 1.2, 1]})
         for col, (tab, name) in enumerate(zip((stppc, baseline), names)):
             d = one_agent(tab, agent)
             spans = intervals(d["t"], d["saturated"])
@@ -328,22 +340,25 @@ def fig6_baseline(stppc: pd.DataFrame, baseline: pd.DataFrame, agent: int, u_min
                          _limit_of(u_max, agent), units)
             axes[0, col].set_title(f"{name}: follower {agent}")
             _error_panel(axes[1, col], d, spans, units=units)
-            _tlabel(axes[1, col], units)
+            _error_panel(axes[2, col], d, spans, zoom=True, units=units, zoom_from=zoom_from)
+            _tlabel(axes[2, col], units)
         legend_right(axes[0, 1], fontsize=7)
         t_end = max(stppc["t"].max(), baseline["t"].max())
         for ax in axes.ravel():
             ax.set_xlim(0.0, t_end)
         if singularity is not None:
             t_s, a_s = singularity
-            for row in (0, 1):
+            for row in (0, 1, 2):
                 ax = axes[row, 1]
                 ax.axvline(t_s, color=SING_COLOR, lw=1.4, gid="singularity",
-                           label="_nolegend_" if row == 0 else
-                           f"singularity $t$ = {t_s:.3f} s (follower {a_s})")
+                           label=f"singularity $t$ = {t_s:.3f} s (follower {a_s})"
+                           if row == 1 else "_nolegend_")
             d = one_agent(baseline, a_s)
             last = d.iloc[-1]
-            axes[1, 1].plot([last["t"]], [last["zeta"]], marker="X", ms=9, color=SING_COLOR,
-                            ls="none", gid="singularity", label="_nolegend_")
+            for row in (1, 2):
+                axes[row, 1].plot([last["t"]], [last["zeta"]], marker="X", ms=9,
+                                  color=SING_COLOR, ls="none", gid="singularity",
+                                  label="_nolegend_")
         legend_right(axes[1, 1], fontsize=7)
     return fig
 

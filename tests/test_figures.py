@@ -100,9 +100,12 @@ def test_fig6_baseline_marks_singularity():
     axes = fig.axes
     assert sum(gid_count(ax, "singularity") for ax in axes[0::2]) == 0  # STPPC column (left)
     marks = [a for ax in axes for a in ax.get_lines() if a.get_gid() == "singularity"]
-    assert len(marks) == 3  # a vertical line in both baseline panels and an X at the end
+    assert len(axes) == 6
+    assert len(marks) == 5  # a vertical line in the three baseline panels, an X in two
     x_mark = next(m for m in marks if m.get_marker() == "X")
     np.testing.assert_allclose(x_mark.get_xdata(), [1.2], atol=1e-12)
+    lo, hi = axes[5].get_ylim()  # zoom from t = 0.6 s: zeta of agent 1 is 0.5 e^-t there
+    assert 0.0 < lo < 0.5 * np.exp(-1.2) and 0.5 * np.exp(-0.6) < hi < 1.1
     assert any("singularity" in t.get_text() for ax in axes for leg in [ax.get_legend()]
                if leg for t in leg.get_texts())
     nosing = figures.fig6_baseline(st, st, 1, -20, 20, singularity=None)

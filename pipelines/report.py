@@ -1,0 +1,145 @@
+"""Report stage: ``python -m pipelines.report [results=... figures=... out=...]``.
+
+Reads the jupytext notebook ``reports/report.py`` (kept in git without outputs), injects the
+paths after its ``parameters`` cell, executes it with nbclient and converts it with nbconvert
+into one self-contained HTML file (images embedded as data URIs, code hidden), by default
+``reports/build/report.html``. The notebook reads parquet tables and the figure PNGs only.
+
+Keyed like the figures stage (:func:`pipelines.figures.stage_key`): the sha256 of every input
+(tables, figure PNGs, the figures' run record, the reconstruction notes, the benchmark and
+robustness tables when present) and of the notebook and this module. An unchanged key with an
+intact HTML file reuses the report and writes nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import tempfile
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from pipelines.common import CONF_DIR, guarded, plain
+from pipelines.figures import ROOT, cached_record, file_digest, stage_key, write_bytes
+from stppc import io, tracking
+from stppc.errors import ConfigError
+
+CODE = ("pipelines/report.py",)
+TITLE = "stppc reproduction report"
+#: nbconvert's lab template without its CDN scripts (require.js, MathJax, mermaid): the
+#: report needs no JavaScript, so the HTML file is complete offline.
+OFFLINE_TEMPLATE = {"offline.html.j2": (
+    "{%- extends 'lab/index.html.j2' -%}"
+    "{%- block html_head_js -%}{%- endblock html_head_js -%}"
+    "{%- block html_head_js_mathjax -%}{%- endblock html_head_js_mathjax -%}"
+    "{%- block html_head_js_mermaidjs -%}{%- endblock html_head_js_mermaidjs -%}")}
+REPORT_PACKAGES = ("nbconvert", "nbclient", "jupytext", "pandas", "ipykernel")
+#: Tables under ``results`` the notebook reads (when present).
+TABLES = ("simulate/run.json", "compare/run.json", "compare/claims.parquet",
+          "compare/metrics.parquet", "ablate/ablation_summary.parquet", "ablate/run.json")
+
+
+def record_path(cfg: dict) -> Path:
+    """The stage record lives beside the HTML file: ``<out stem>.json``."""
+    out = Path(cfg["out"])
+    return out.with_suffix(".json")
+
+
+def inputs(cfg: dict) -> dict:
+    """Name -> path of everything the notebook may read."""
+    r, fig = Path(cfg["results"]), Path(cfg["figures"])
+    found = {f"results/{rel}": r / rel for rel in TABLES}
+    found.update({f"figures/{p.name}": p for p in sorted(fig.glob("*.png"))})
+    found["figures/run.json"] = fig / tracking.RECORD_NAME
+    found.update({f"robustness/{p.name}": p for p in sorted((r / "robustness").glob("*.parquet"))})
+    found["reconstruction"] = Path(cfg["reconstruction"])
+    found["bench"] = Path(cfg["bench"])
+    return found
+
+
+def validate(cfg: dict) -> None:
+    nb = Path(cfg["notebook"])
+    if not nb.is_file():
+        raise ConfigError("notebook", str(nb), "no such notebook")
+    t = cfg.get("timeout")
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or t <= 0:
+        raise ConfigError("timeout", t, "must be a number of seconds > 0")
+    if not Path(cfg["results"]).is_dir() and not Path(cfg["figures"]).is_dir():
+        raise ConfigError("results", cfg["results"],
+                          "neither the results nor the figures directory exists: run the "
+                          "earlier stages first")
+
+
+def parameters_source(cfg: dict) -> str:
+    """The injected-parameters cell: absolute paths, so the kernel's directory is irrelevant."""
+    vals = {"RESULTS": cfg["results"], "FIGURES": cfg["figures"],
+            "RECONSTRUCTION": cfg["reconstruction"], "BENCH": cfg["bench"]}
+    return "\n".join(f"{k} = {str(Path(v).resolve())!r}" for k, v in vals.items())
+
+
+def build_html(cfg: dict) -> str:
+    """Execute the notebook and return the HTML (heavy imports happen here only)."""
+    import jupytext
+    import nbformat
+    from jinja2 import DictLoader
+    from nbclient import NotebookClient
+    from nbconvert import HTMLExporter
+
+    nb = jupytext.read(cfg["notebook"])
+    at = next((i for i, c in enumerate(nb.cells)
+               if "parameters" in c.get("metadata", {}).get("tags", [])), -1)
+    nb.cells.insert(at + 1, nbformat.v4.new_code_cell(
+        parameters_source(cfg), metadata={"tags": ["injected-parameters"]}))
+    log = logging.getLogger("pipelines.report")
+    log.setLevel(logging.WARNING)
+    client = NotebookClient(nb, timeout=cfg["timeout"], kernel_name="python3", log=log,
+                            resources={"metadata": {"path": str(ROOT)}})
+    with tempfile.TemporaryFile() as err:  # the kernel's stderr, shown only on failure
+        try:
+            client.execute(stderr=err)
+        except Exception:
+            err.seek(0)
+            sys.stderr.write(err.read().decode(errors="replace"))
+            raise
+    exporter = HTMLExporter(template_name="lab", extra_loaders=[DictLoader(OFFLINE_TEMPLATE)],
+                            template_file="offline.html.j2", exclude_input=True,
+                            exclude_input_prompt=True, exclude_output_prompt=True,
+                            embed_images=True)
+    body, _ = exporter.from_notebook_node(nb, resources={"metadata": {"name": TITLE}})
+    return body
+
+
+def report_stage(cfg: dict) -> dict:
+    """Run the report stage for the plain config ``cfg`` (keys of ``conf/report.yaml``)."""
+    validate(cfg)
+    found = inputs(cfg)
+    code = [Path(cfg["notebook"])] + [ROOT / c for c in CODE]
+    key = stage_key(found, code, {}, REPORT_PACKAGES)
+    rec_path = record_path(cfg)
+    cached = cached_record(rec_path, key, force=bool(cfg.get("force")))
+    if cached is not None:
+        return {**cached, "reused": True}
+    timer = tracking.Timer()
+    out = Path(cfg["out"])
+    write_bytes(build_html(cfg).encode(), out)
+    rec = {"stage": "report", "key": key, "status": "ok", "files": [out.name],
+           "inputs": {k: file_digest(p) for k, p in found.items() if p.is_file()},
+           "notebook": str(cfg["notebook"]),
+           "code": {**tracking.code_version(), "fingerprint": tracking.code_fingerprint()},
+           "packages": tracking.package_versions(), **timer.stop()}
+    io.write_json(rec, rec_path)
+    return {**rec, "reused": False}
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="report")
+@guarded
+def main(cfg: DictConfig) -> dict:
+    rec = report_stage(plain(cfg))
+    print(f"report: {'reused' if rec['reused'] else rec['status']} -> {cfg.out}")
+    return rec
+
+
+if __name__ == "__main__":
+    main()

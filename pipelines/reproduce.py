@@ -1,0 +1,254 @@
+"""The driver of ``make reproduce``: ``python -m pipelines.reproduce [options] [overrides]``.
+
+Runs the stages in order, in this one process (Hydra's compose API builds each stage's config
+exactly as its own entry point would, so results are shared with the stand-alone commands):
+
+1. simulate  -> ``<results>/simulate/``  (paper scenario, STPPC)
+2. compare   -> ``<results>/compare/``   (STPPC against the baseline; metrics and claims)
+3. ablate    -> ``<results>/ablate/``    (the standard ablation set, ``ablation_summary``)
+4. figures   -> ``<build>/figures/``     (fig1..fig8 and extras, PNG and PDF)
+5. report    -> ``<build>/report.html``
+
+Every stage reuses its previous output when its key is unchanged: the simulation stages by
+config hash and code fingerprint (:func:`stppc.tracking.reusable`), the figures and report by
+the hash of their input files and code (:func:`pipelines.figures.stage_key`). Heavy modules
+(numba, matplotlib, nbclient) are imported only by a stage that has to recompute, so a run
+with nothing changed takes about a second or two. A stage whose code is not in this checkout
+is reported as missing and the later stages still run on what exists.
+
+``overrides`` (Hydra syntax, e.g. ``saturation.u_max=25``) apply to the simulation stages.
+Exit status: 0 when every available stage finished, 1 when one failed, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import subprocess
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+STAGES = ("simulate", "compare", "ablate", "figures", "report")
+
+
+@dataclass
+class Outcome:
+    """What one stage did: ``state`` is reused, computed, missing or failed."""
+
+    state: str
+    where: str = ""
+    detail: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+class Context:
+    """Paths, overrides and the Hydra compose session shared by the stages."""
+
+    def __init__(self, results, build, overrides=(), force=False, stage_overrides=None):
+        self.results = Path(results)
+        self.build = Path(build)
+        self.overrides = list(overrides)
+        self.force = force
+        #: extra overrides of the figures and report configs, by stage name
+        self.stage_overrides = dict(stage_overrides or {})
+
+    def compose(self, config_name: str, overrides=()) -> dict:
+        """The plain resolved config of ``config_name`` with ``overrides`` (as the entry
+        points compose it)."""
+        from hydra import compose
+
+        from pipelines.common import plain
+
+        extra = ["force=true"] if self.force else []
+        return plain(compose(config_name=config_name, overrides=[*overrides, *extra]))
+
+
+# --------------------------------------------------------------------------- stages
+
+def run_simulate(ctx: Context) -> Outcome:
+    from stppc import tracking
+
+    out = ctx.results / "simulate"
+    cfg = ctx.compose("config", [*ctx.overrides, f"out_dir={out}"])
+    if tracking.reusable(out, cfg, force=ctx.force) is not None:
+        return Outcome("reused", str(out))
+    from stppc import stages
+
+    rec = stages.simulate_stage(cfg, out, overrides=ctx.overrides)
+    return Outcome("reused" if rec.get("reused") else "computed", str(out),
+                   f"status {rec['status']}")
+
+
+def _module_present(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _subprocess_stage(module: str, args: list[str], where: str) -> Outcome:
+    """Run a stage entry point in its own process (used when the stage offers no in-process
+    function); its output goes to this terminal."""
+    proc = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, check=False)
+    if proc.returncode == 2:
+        raise BadInput(f"{module} rejected its input (see the message above)")
+    if proc.returncode != 0:
+        return Outcome("failed", where, f"{module} exited with status {proc.returncode}")
+    return Outcome("computed", where, f"via python -m {module}")
+
+
+def _entry_point_stage(ctx: Context, stage: str, lacks: str) -> Outcome:
+    """A simulation stage run through its own entry point ``pipelines.<stage>``, writing to
+    ``<results>/<stage>``; missing when this checkout has no such module."""
+    out = ctx.results / stage
+    module = f"pipelines.{stage}"
+    if not _module_present(module):
+        return Outcome("missing", str(out), f"pipelines/{stage}.py is not in this checkout "
+                       f"(issue 3): no {lacks}")
+    return _subprocess_stage(module, [*ctx.overrides, f"out_dir={out}"], str(out))
+
+
+def run_compare(ctx: Context) -> Outcome:
+    return _entry_point_stage(ctx, "compare", "compare/, metrics or claims tables")
+
+
+def run_ablate(ctx: Context) -> Outcome:
+    return _entry_point_stage(ctx, "ablate", "ablation_summary.parquet")
+
+
+def run_figures(ctx: Context) -> Outcome:
+    from pipelines.figures import figures_stage
+
+    out = ctx.build / "figures"
+    cfg = ctx.compose("figures", [f"results={ctx.results}", f"out_dir={out}",
+                                  *ctx.stage_overrides.get("figures", [])])
+    rec = figures_stage(cfg)
+    n = sum(1 for f in rec["figures"] if f.startswith("fig"))
+    detail = f"{n} of 8 paper figures"
+    not_drawn = sorted(f for f in rec["missing"] if not f.startswith("extra"))
+    if not_drawn:
+        detail += "; not drawn: " + ", ".join(not_drawn)
+    return Outcome("reused" if rec["reused"] else "computed", str(out), detail,
+                   {"missing": rec["missing"]})
+
+
+def run_report(ctx: Context) -> Outcome:
+    from pipelines.report import report_stage
+
+    out = ctx.build / "report.html"
+    cfg = ctx.compose("report", [f"results={ctx.results}", f"figures={ctx.build / 'figures'}",
+                                 f"out={out}", *ctx.stage_overrides.get("report", [])])
+    rec = report_stage(cfg)
+    return Outcome("reused" if rec["reused"] else "computed", str(out))
+
+
+RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablate,
+           "figures": run_figures, "report": run_report}
+
+
+class BadInput(Exception):
+    """A stage rejected its configuration (exit status 2)."""
+
+
+# --------------------------------------------------------------------------- driver
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m pipelines.reproduce",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("overrides", nargs="*", help="Hydra overrides for the simulation stages")
+    p.add_argument("--results", default="results/paper", help="tables (default %(default)s)")
+    p.add_argument("--build", default="reports/build",
+                   help="figures and report (default %(default)s)")
+    p.add_argument("--force", action="store_true", help="recompute every stage")
+    p.add_argument("--only", type=stage_list, help="comma-separated stages to run, e.g. "
+                   "figures,report (default: all)")
+    return p.parse_args(argv)
+
+
+def stage_list(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    bad = [s for s in names if s not in STAGES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown stage {bad or text!r}; stages: "
+                                         f"{', '.join(STAGES)}")
+    return names
+
+
+def line(k, stage, text):
+    print(f"[{k}/{len(STAGES)}] {stage:<9} {text}", flush=True)
+
+
+def reproduce(ctx: Context, only=None) -> dict:
+    """Run the stages in order; returns stage -> :class:`Outcome`."""
+    from hydra import initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from pipelines.common import CONF_DIR
+    from stppc.errors import ConfigError
+
+    outcomes = {}
+    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR, job_name="reproduce"):
+        for k, stage in enumerate(STAGES, 1):
+            if only and stage not in only:
+                continue
+            line(k, stage, "...")
+            t0 = time.perf_counter()
+            try:
+                o = RUNNERS[stage](ctx)
+            except (ConfigError, HydraException, OmegaConfBaseException) as exc:
+                raise BadInput(f"{stage}: {exc}") from None
+            except BadInput:
+                raise
+            except Exception as exc:  # noqa: BLE001 - report the failure, run what still can
+                traceback.print_exc()
+                o = Outcome("failed", "", f"{type(exc).__name__}: {exc}")
+            dt = time.perf_counter() - t0
+            outcomes[stage] = o
+            line(k, stage, f"{o.state:<8} {dt:6.1f} s  {o.where}"
+                 + (f"  ({o.detail})" if o.detail else ""))
+    return outcomes
+
+
+def summary(ctx: Context, outcomes: dict, wall: float) -> int:
+    failed = [s for s, o in outcomes.items() if o.state == "failed"]
+    missing = [s for s, o in outcomes.items() if o.state == "missing"]
+    print(f"reproduce: {wall:.1f} s")
+    print(f"  tables:  {ctx.results}/")
+    figs = ctx.build / "figures"
+    n_png = len(list(figs.glob("fig[1-8].png"))) if figs.is_dir() else 0
+    n_pdf = len(list(figs.glob("fig[1-8].pdf"))) if figs.is_dir() else 0
+    print(f"  figures: {figs}/ ({n_png} of 8 PNG, {n_pdf} of 8 PDF)")
+    report = ctx.build / "report.html"
+    print(f"  report:  {report}" + ("" if report.is_file() else " (not written)"))
+    for s in missing:
+        print(f"  MISSING stage {s}: {outcomes[s].detail}")
+    fig = outcomes.get("figures")
+    if fig and fig.extra.get("missing"):
+        for name, why in sorted(fig.extra["missing"].items()):
+            print(f"  missing figure {name}: {why}")
+    for s in failed:
+        print(f"  FAILED stage {s}: {outcomes[s].detail}")
+    if missing and not failed:
+        print("reproduce: INCOMPLETE (stages missing from this checkout)")
+    return 1 if failed else 0
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    t0 = time.perf_counter()
+    ctx = Context(args.results, args.build, args.overrides, force=args.force)
+    try:
+        outcomes = reproduce(ctx, only=args.only)
+    except BadInput as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return summary(ctx, outcomes, time.perf_counter() - t0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
