@@ -46,6 +46,7 @@ def simulate_stage(cfg: dict, out_dir, overrides=None) -> dict:
                                      "singularity_agent": result.event_agent
                                      if result.status == "singular" else None,
                                      "n_samples": int(result.t.size),
+                                     "metrics": tracking.headline_metrics(table, cfg),
                                      "files": ["trajectories.parquet"]})
     io.write_json(rec, out / tracking.RECORD_NAME)
     return rec

@@ -1,18 +1,28 @@
 """Run records: config hash, code version, package versions, host, timing and outcome.
 
 A run directory is complete when its ``run.json`` exists; it is written last and atomically,
-so an interrupted run leaves no record and is recomputed.
+so an interrupted run leaves no record and is recomputed. A run that raised an unexpected error
+gets a record with status ``failed`` and the error (see :func:`failure_recorded`); it is not
+reused. The record also carries the launching job (:func:`job_context`), the thread and
+compile-cache settings of the process (:func:`thread_env`) and, for simulate runs, a few
+headline metrics computed from the trajectories (:func:`headline_metrics`).
 """
 
 from __future__ import annotations
 
+import contextvars
 import hashlib
 import json
+import math
+import os
 import platform
 import socket
 import subprocess
+import sys
 import time
-from datetime import datetime, timezone
+import traceback
+from contextlib import contextmanager
+from datetime import UTC, datetime
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
@@ -22,6 +32,13 @@ NON_SEMANTIC_KEYS = ("out_dir", "force", "hydra", "results_root", "progress")
 KEY_PACKAGES = ("numpy", "scipy", "numba", "pandas", "pyarrow", "hydra-core", "omegaconf",
                 "matplotlib")
 RECORD_NAME = "run.json"
+#: Environment variables that set a job's thread count and numba's compile cache.
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+              "NUMBA_NUM_THREADS", "NUMBA_CACHE_DIR")
+#: Temporary files of :mod:`stppc.io` (``.<name>.<random>.tmp``) left by a killed writer.
+PARTIAL_GLOB = ".*.tmp"
+
+_JOB = contextvars.ContextVar("stppc_job", default=None)
 
 
 def canonical_config(cfg: dict) -> dict:
@@ -44,10 +61,10 @@ def code_version() -> dict:
     commit, dirty = None, None
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                                text=True, timeout=10).stdout.strip() or None
+                                text=True, timeout=10, check=False).stdout.strip() or None
         st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
                              "stppc", "pipelines", "conf", "pyproject.toml"], cwd=root,
-                            capture_output=True, text=True, timeout=10)
+                            capture_output=True, text=True, timeout=10, check=False)
         dirty = bool(st.stdout.strip()) if st.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         pass
@@ -82,7 +99,7 @@ def package_versions() -> dict:
 
 
 def now_iso() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 class Timer:
@@ -95,6 +112,31 @@ class Timer:
                 "wall_time_s": round(time.perf_counter() - self._t0, 6)}
 
 
+@contextmanager
+def job_context(info: dict | None):
+    """Attach the launching job (Hydra job name, number, id, sweep dir, launcher) to every run
+    record assembled inside the block."""
+    token = _JOB.set(dict(info) if info else None)
+    try:
+        yield
+    finally:
+        _JOB.reset(token)
+
+
+def current_job() -> dict | None:
+    """The job set by the innermost :func:`job_context`, or None."""
+    return _JOB.get()
+
+
+def thread_env() -> dict:
+    """The thread-count and compile-cache environment of this process, and the number of
+    threads numba was configured with (None when numba is not loaded)."""
+    out = {k: os.environ.get(k) for k in THREAD_ENV}
+    numba = sys.modules.get("numba")
+    out["numba_threads"] = int(numba.config.NUMBA_NUM_THREADS) if numba is not None else None
+    return out
+
+
 def run_record(cfg: dict, stage: str, status: str, timer: Timer, overrides=None,
                extra: dict | None = None) -> dict:
     """Assemble the run record of one run."""
@@ -105,8 +147,11 @@ def run_record(cfg: dict, stage: str, status: str, timer: Timer, overrides=None,
         "code": {**code_version(), "fingerprint": code_fingerprint()},
         "packages": package_versions(),
         "host": socket.gethostname(),
+        "pid": os.getpid(),
         "status": status,
         "overrides": list(overrides or []),
+        "job": current_job(),
+        "env": thread_env(),
         **timer.stop(),
     }
     if extra:
@@ -132,8 +177,6 @@ def load_record(out_dir) -> dict | None:
 
 
 def _warn(msg: str) -> None:
-    import sys
-
     print(f"warning: {msg}", file=sys.stderr)
 
 
@@ -174,3 +217,73 @@ def reusable(out_dir, cfg: dict, force: bool = False) -> dict | None:
     if not files_intact(out_dir, rec.get("files")):
         return None
     return rec
+
+
+def remove_partial(out_dir) -> list[Path]:
+    """Delete the temporary files a killed writer left in ``out_dir`` (never a finished file:
+    :mod:`stppc.io` renames a temporary file onto its name only once it is complete).
+    Returns the removed paths."""
+    out = Path(out_dir)
+    removed = []
+    if out.is_dir():
+        for p in out.glob(PARTIAL_GLOB):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+                removed.append(p)
+    return removed
+
+
+@contextmanager
+def failure_recorded(out_dir, cfg: dict, stage: str, overrides=None):
+    """Write a run record with status ``failed``, the error and its traceback when the block
+    raises an unexpected exception, then re-raise it. Bad input
+    (:class:`~stppc.errors.ConfigError`) and interrupts write nothing."""
+    from . import io
+    from .errors import ConfigError
+
+    timer = Timer()
+    try:
+        yield
+    except ConfigError:
+        raise
+    except Exception as exc:
+        rec = run_record(cfg, stage, "failed", timer, overrides,
+                         extra={"error": f"{type(exc).__name__}: {exc}",
+                                "traceback": traceback.format_exc(limit=30)})
+        try:
+            io.write_json(rec, Path(out_dir) / RECORD_NAME)
+        except OSError as werr:
+            _warn(f"could not write the failed record in {out_dir}: {werr}")
+        raise
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def headline_metrics(table, cfg: dict) -> dict:
+    """A few run-level numbers computed directly from a tidy trajectories table: the largest
+    |zeta| and |y - y_0| after the settling time T_b, the smallest barrier margin after T_a,
+    the fraction of (sample, agent) pairs in saturation, the largest |u| and the last sample
+    time. A metric whose window holds no sample (the run stopped earlier) is None."""
+    import numpy as np
+
+    ctrl = cfg.get("controller", {})
+    t = table["t"].to_numpy()
+    after_b = t >= float(ctrl.get("T_b", 0.0))
+    after_a = t >= float(ctrl.get("T_a", 0.0))
+
+    def peak(values, mask, fn=np.max):
+        return _finite(fn(values[mask])) if mask.any() else None
+
+    zeta = np.abs(table["zeta"].to_numpy())
+    err = np.abs(table["y"].to_numpy() - table["y_leader"].to_numpy())
+    return {
+        "max_abs_zeta_after_Tb": peak(zeta, after_b),
+        "max_abs_tracking_error_after_Tb": peak(err, after_b),
+        "min_margin_after_Ta": peak(table["margin"].to_numpy(), after_a, np.min),
+        "saturated_fraction": _finite(table["saturated"].to_numpy().mean()) if len(t) else None,
+        "max_abs_u": peak(np.abs(table["u"].to_numpy()), np.ones_like(after_a)),
+        "t_last": _finite(t.max()) if len(t) else None,
+    }

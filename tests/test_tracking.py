@@ -1,0 +1,116 @@
+"""Run records: config hash, provenance, reuse of finished runs, failed runs, headline metrics."""
+
+import copy
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from stppc import io, stages, tracking
+from stppc.errors import ConfigError
+
+
+def _short(cfg):
+    cfg["solver"]["t_end"] = 1.0
+    cfg["solver"]["sample_dt"] = 0.01
+    return cfg
+
+
+def test_config_hash_ignores_output_keys_and_key_order(cfg):
+    h = tracking.config_hash(cfg)
+    moved = {k: cfg[k] for k in reversed(list(cfg))}
+    moved.update(out_dir="/elsewhere", force=True, hydra={"job": {"num": 3}})
+    assert tracking.config_hash(moved) == h
+    changed = copy.deepcopy(cfg)
+    changed["controller"]["c"][0] += 1e-9
+    assert tracking.config_hash(changed) != h
+    assert re.fullmatch(r"[0-9a-f]{64}", h)
+
+
+def test_record_carries_provenance_job_and_threads(cfg):
+    with tracking.job_context({"name": "simulate", "num": 3, "mode": "multirun"}):
+        rec = tracking.run_record(cfg, "simulate", "ok", tracking.Timer(), ["a=1"])
+    assert rec["job"]["num"] == 3 and rec["overrides"] == ["a=1"]
+    assert tracking.run_record(cfg, "simulate", "ok", tracking.Timer())["job"] is None
+    assert re.fullmatch(r"[0-9a-f]{40}", rec["code"]["git_commit"])
+    assert isinstance(rec["code"]["git_dirty"], bool)
+    assert rec["code"]["fingerprint"] == tracking.code_fingerprint()
+    assert rec["packages"]["numpy"] == np.__version__
+    assert set(tracking.THREAD_ENV) <= set(rec["env"]) and rec["env"]["numba_threads"] >= 1
+    assert rec["start"] <= rec["end"] and rec["wall_time_s"] >= 0
+    json.dumps(rec)  # a record is plain JSON
+
+
+def test_finished_run_is_reused_without_touching_its_files(cfg, tmp_path):
+    cfg = _short(cfg)
+    first = stages.simulate_stage(cfg, tmp_path)
+    stamp = {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()}
+    again = stages.simulate_stage(cfg, tmp_path)
+    assert again["reused"] is True and again["start"] == first["start"]
+    assert {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == stamp
+    assert set(first["metrics"]) >= {"max_abs_zeta_after_Tb", "saturated_fraction"}
+
+
+def test_reuse_needs_same_config_code_terminal_status_and_intact_files(cfg, tmp_path,
+                                                                       monkeypatch):
+    cfg = _short(cfg)
+    stages.simulate_stage(cfg, tmp_path)
+    assert tracking.reusable(tmp_path, cfg) is not None
+    assert tracking.reusable(tmp_path, cfg, force=True) is None
+    other = copy.deepcopy(cfg)
+    other["saturation"]["u_max"] = 25.0
+    assert tracking.reusable(tmp_path, other) is None
+    with monkeypatch.context() as m:
+        m.setattr(tracking, "code_fingerprint", lambda: "edited-code")
+        assert tracking.reusable(tmp_path, cfg) is None
+    rec = io.read_json(tmp_path / "run.json")
+    io.write_json({**rec, "status": "failed"}, tmp_path / "run.json")
+    assert tracking.reusable(tmp_path, cfg) is None
+    io.write_json(rec, tmp_path / "run.json")
+    data = (tmp_path / "trajectories.parquet").read_bytes()
+    (tmp_path / "trajectories.parquet").write_bytes(data[: len(data) // 2])
+    assert tracking.reusable(tmp_path, cfg) is None
+
+
+def test_unexpected_error_leaves_a_failed_record_and_bad_input_nothing(cfg, tmp_path):
+    with (pytest.raises(RuntimeError, match="boom"),
+          tracking.failure_recorded(tmp_path / "a", cfg, "simulate", ["x=1"])):
+        raise RuntimeError("boom")
+    rec = io.read_json(tmp_path / "a" / "run.json")
+    assert rec["status"] == "failed" and rec["error"] == "RuntimeError: boom"
+    assert "raise RuntimeError" in rec["traceback"] and rec["overrides"] == ["x=1"]
+    assert tracking.reusable(tmp_path / "a", cfg) is None
+    with pytest.raises(ConfigError), tracking.failure_recorded(tmp_path / "b", cfg, "simulate"):
+        raise ConfigError("solver.dt", 1.0, "too large")
+    assert not (tmp_path / "b").exists()
+
+
+def test_remove_partial_deletes_only_temporary_files(tmp_path):
+    (tmp_path / "run.json").write_text("{}")
+    (tmp_path / ".trajectories.parquet.abc123.tmp").write_bytes(b"PAR1")
+    removed = tracking.remove_partial(tmp_path)
+    assert [p.name for p in removed] == [".trajectories.parquet.abc123.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]
+    assert tracking.remove_partial(tmp_path / "absent") == []
+
+
+def test_headline_metrics_of_a_known_table():
+    t = np.repeat([0.0, 1.0, 2.0, 3.0], 2)
+    table = pd.DataFrame({
+        "t": t, "agent": [1, 2] * 4,
+        "zeta": [5.0, -4.0, 0.5, -0.3, 0.2, -0.25, 0.1, 0.05],
+        "y": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        "y_leader": [0.0, 0.0, 0.0, 0.0, 0.1, 0.0, -0.2, 0.3],
+        "margin": [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8],
+        "saturated": [True, True, True, False, False, False, False, False],
+        "u": [20.0, -18.0, 20.0, 5.0, 1.0, 1.0, 0.0, 0.0],
+    })
+    m = tracking.headline_metrics(table, {"controller": {"T_a": 1.0, "T_b": 2.0}})
+    np.testing.assert_allclose(
+        [m["max_abs_zeta_after_Tb"], m["max_abs_tracking_error_after_Tb"],
+         m["min_margin_after_Ta"], m["saturated_fraction"], m["max_abs_u"], m["t_last"]],
+        [0.25, 0.3, 0.3, 3 / 8, 20.0, 3.0], rtol=0, atol=1e-15)
+    early = tracking.headline_metrics(table[table.t < 2], {"controller": {"T_b": 2.0}})
+    assert early["max_abs_zeta_after_Tb"] is None and early["t_last"] == 1.0
