@@ -1,0 +1,222 @@
+"""The run catalog: one row per run directory, rebuilt by scanning for ``run.json`` (an I/O
+module, like :mod:`stppc.io` and :mod:`stppc.tracking`).
+
+Parallel jobs never write a shared file: each job writes only its own run directory, and the
+catalog is derived from the run records afterwards, so it cannot lose a run that finished (a
+finished run is one with a record) and cannot hold a duplicate (one record per directory).
+A rebuild reads only the small JSON records; it writes the catalog atomically.
+
+Columns: the record's fields (``run_dir, stage, status, config_hash, controller, git_commit,
+git_dirty, package_version, code_fingerprint, host, start, end, wall_time_s, ...``), the
+headline metrics as ``metric.<name>``, the resolved config flattened as ``cfg.<dotted.key>``
+(lists and mappings as JSON text), package versions as ``pkg.<name>`` and the thread settings
+as ``env.<name>``.
+
+``python -m stppc.catalog [--root DIR ...] [--out PATH]`` rebuilds ``results/catalog.parquet``
+from ``results/``, ``multirun/`` and ``outputs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+
+import pandas as pd
+
+from . import io, progress, tracking
+
+CATALOG_PATH = Path("results") / "catalog.parquet"
+DEFAULT_ROOTS = ("results", "multirun", "outputs")
+BASE_COLUMNS = ["run_dir", "stage", "status", "config_hash", "controller", "git_commit",
+                "git_dirty", "package_version", "code_fingerprint", "host", "start", "end",
+                "wall_time_s", "event_time", "event_agent", "n_samples", "error", "overrides",
+                "job_name", "job_num", "job_id", "launcher", "sweep_dir", "record_mtime_ns",
+                "record_size"]
+PREFIXES = ("metric.", "cfg.", "pkg.", "env.")
+
+
+def record_dirs(roots) -> list[Path]:
+    """Every directory below ``roots`` (or a root itself) that holds a run record, sorted;
+    hidden directories (``.submitit``, ``.numba_cache``, ...) are skipped."""
+    found = set()
+    for root in [roots] if isinstance(roots, (str, Path)) else roots:
+        root = Path(root)
+        if not root.is_dir():
+            continue
+        for here, dirs, files in os.walk(root):
+            dirs[:] = [d for d in dirs if not d.startswith(".")]
+            if tracking.RECORD_NAME in files:
+                found.add(Path(here).resolve())
+    return sorted(found)
+
+
+def count_records(root) -> int:
+    """Number of run directories below ``root``."""
+    return len(record_dirs(root))
+
+
+def flatten(mapping: dict, prefix: str = "") -> dict:
+    """Nested mapping -> ``{"a.b.c": value}``; lists are kept whole as JSON text."""
+    out = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            out.update(flatten(value, f"{name}."))
+        elif isinstance(value, (list, tuple, dict)):
+            out[name] = json.dumps(value, sort_keys=True, default=str)
+        else:
+            out[name] = value
+    return out
+
+
+def _fallback_metrics(rec: dict, run_dir: Path) -> dict:
+    """Headline metrics of a simulate record written before records carried them."""
+    path = run_dir / "trajectories.parquet"
+    if rec.get("stage") != "simulate" or not path.is_file():
+        return {}
+    try:
+        return tracking.headline_metrics(io.read_parquet(path), rec.get("config") or {})
+    except (io.CorruptFileError, KeyError, ValueError):
+        return {}
+
+
+def row(rec: dict, run_dir: Path, stat: os.stat_result | None = None,
+        metrics: dict | None = None) -> dict:
+    """One catalog row from one run record."""
+    code = rec.get("code") or {}
+    job = rec.get("job") or {}
+    cfg = rec.get("config") or {}
+    out = {
+        "run_dir": str(run_dir),
+        "stage": rec.get("stage"),
+        "status": rec.get("status"),
+        "config_hash": rec.get("config_hash"),
+        "controller": (cfg.get("controller") or {}).get("name"),
+        "git_commit": code.get("git_commit"),
+        "git_dirty": code.get("git_dirty"),
+        "package_version": code.get("package_version"),
+        "code_fingerprint": code.get("fingerprint"),
+        "host": rec.get("host"),
+        "start": rec.get("start"),
+        "end": rec.get("end"),
+        "wall_time_s": rec.get("wall_time_s"),
+        "event_time": rec.get("event_time"),
+        "event_agent": rec.get("event_agent"),
+        "n_samples": rec.get("n_samples"),
+        "error": rec.get("error"),
+        "overrides": " ".join(rec.get("overrides") or []),
+        "job_name": job.get("name"),
+        "job_num": job.get("num"),
+        "job_id": job.get("id"),
+        "launcher": job.get("launcher"),
+        "sweep_dir": job.get("sweep_dir"),
+        "record_mtime_ns": stat.st_mtime_ns if stat else None,
+        "record_size": stat.st_size if stat else None,
+    }
+    metrics = rec.get("metrics") if metrics is None else metrics
+    out.update(flatten(metrics or {}, "metric."))
+    out.update(flatten(cfg, "cfg."))
+    out.update(flatten(rec.get("packages") or {}, "pkg."))
+    out.update(flatten(rec.get("env") or {}, "env."))
+    return out
+
+
+def _uniform(col: pd.Series) -> pd.Series:
+    """One parquet-storable type per column: numbers, booleans and strings stay as they are;
+    a column mixing kinds (e.g. a scalar limit in one run, a per-agent list in another)
+    becomes JSON text throughout."""
+    values = col.dropna()
+    kinds = {bool if isinstance(v, bool) else (float if isinstance(v, (int, float)) else
+             str if isinstance(v, str) else object) for v in values}
+    if not kinds:
+        return col.astype("object")
+    if kinds == {bool}:
+        return col.astype("boolean")
+    if kinds == {float}:
+        if all(isinstance(v, int) for v in values):
+            return col.astype("Int64")
+        return col.astype("float64")
+    if kinds == {str}:
+        return col
+    return col.map(lambda v: v if v is None or (isinstance(v, float) and math.isnan(v))
+                   else v if isinstance(v, str) else json.dumps(v, default=str))
+
+
+def _previous_metrics(path) -> dict:
+    """Metrics of the existing catalog keyed by (run_dir, record mtime, size), so a rebuild
+    does not reread trajectories for records that have not changed."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    try:
+        old = io.read_parquet(path)
+    except io.CorruptFileError:
+        return {}
+    cols = [c for c in old.columns if c.startswith("metric.")]
+    if not {"run_dir", "record_mtime_ns", "record_size"} <= set(old.columns):
+        return {}
+    out = {}
+    for r in old[["run_dir", "record_mtime_ns", "record_size", *cols]].itertuples(index=False):
+        vals = {c[len("metric."):]: v for c, v in zip(cols, r[3:]) if pd.notna(v)}
+        out[(r[0], r[1], r[2])] = vals
+    return out
+
+
+def build(roots=DEFAULT_ROOTS, out=CATALOG_PATH) -> pd.DataFrame:
+    """Scan ``roots`` for run records and return the catalog; write it to ``out`` (atomic)
+    unless ``out`` is None. An unreadable record is reported and left out."""
+    dirs = record_dirs(roots)
+    cached = _previous_metrics(out) if out is not None else {}
+    rows = []
+    for d in progress.track(dirs, desc="catalog", unit="run"):
+        path = d / tracking.RECORD_NAME
+        try:
+            stat = path.stat()
+            rec = io.read_json(path)
+        except (OSError, io.CorruptFileError) as exc:
+            tracking._warn(f"skipping {path}: {exc}")
+            continue
+        metrics = None
+        if "metrics" not in rec:
+            key = (str(d), stat.st_mtime_ns, stat.st_size)
+            metrics = cached[key] if key in cached else _fallback_metrics(rec, d)
+        rows.append(row(rec, d, stat, metrics))
+    df = pd.DataFrame(rows, columns=None if rows else BASE_COLUMNS)
+    for c in BASE_COLUMNS:
+        if c not in df.columns:
+            df[c] = None
+    extra = sorted(c for c in df.columns if c not in BASE_COLUMNS)
+    extra.sort(key=lambda c: next((i for i, p in enumerate(PREFIXES) if c.startswith(p)),
+                                  len(PREFIXES)))
+    df = df[BASE_COLUMNS + extra]
+    df = pd.DataFrame({c: _uniform(df[c]) for c in df.columns})
+    df = df.sort_values(["start", "run_dir"], kind="stable", na_position="last")
+    df = df.reset_index(drop=True)
+    if out is not None:
+        io.write_parquet(df, out)
+    return df
+
+
+def load(path=CATALOG_PATH) -> pd.DataFrame:
+    """Read a catalog written by :func:`build`."""
+    return io.read_parquet(path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m stppc.catalog", description=__doc__.split(
+        "\n\n")[0])
+    ap.add_argument("--root", action="append", help="directory to scan (repeatable; default: "
+                    + ", ".join(DEFAULT_ROOTS) + ")")
+    ap.add_argument("--out", default=str(CATALOG_PATH), help="catalog path (default: %(default)s)")
+    args = ap.parse_args(argv)
+    df = build(args.root or DEFAULT_ROOTS, args.out)
+    counts = df["status"].value_counts().to_dict() if len(df) else {}
+    print(f"catalog: {len(df)} runs {counts} -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
