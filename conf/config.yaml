@@ -29,3 +29,8 @@ hydra:
   output_subdir: null
   job:
     chdir: false
+  # multirun: export the launcher's env_set to workers, progress bar, <sweep dir>/catalog.parquet
+  callbacks:
+    tracking:
+      _target_: pipelines.common.SweepTracking
+      catalog: catalog.parquet

@@ -1,7 +1,9 @@
 """Simulate stage: ``python -m pipelines.simulate [overrides]``.
 
 Writes ``trajectories.parquet`` (tidy by agent) and ``run.json`` (resolved config, status,
-singularity time and agent, wall time, provenance) into ``out_dir``.
+singularity time and agent, wall time, provenance, headline metrics) into ``out_dir``. A
+finished run with the same config hash and code is reused (``force=true`` recomputes); in a
+multirun, rerunning with the same ``hydra.sweep.dir`` computes only the missing jobs.
 """
 
 from __future__ import annotations
@@ -9,16 +11,14 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, guarded, overrides, plain
+from pipelines.common import CONF_DIR, guarded, run_stage
 from stppc import stages
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 @guarded
 def main(cfg: DictConfig) -> dict:
-    rec = stages.simulate_stage(plain(cfg), cfg.out_dir, overrides=overrides())
-    print(f"simulate: {rec['status']} -> {cfg.out_dir}")
-    return rec
+    return run_stage("simulate", stages.simulate_stage, cfg)
 
 
 if __name__ == "__main__":
