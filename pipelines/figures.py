@@ -50,8 +50,11 @@ NEEDS = {"fig1": "simulate", "fig2": "simulate", "fig3": "simulate", "fig4": "si
          "fig5": "simulate", "fig6": "compare", "fig7": "simulate", "fig8": "simulate",
          "extra_claims": "claims", "extra_ablation": "ablate"}
 #: Metrics of the ablation summary drawn as extra figures (when present).
-ABLATION_METRICS = ("rms_tracking_error", "max_abs_zeta_after_Tb", "singularity_time",
-                    "saturated_fraction", "control_energy")
+ABLATION_METRICS = ("max_abs_zeta_after_T_b", "rms_tracking_error_after_T_b",
+                    "singularity_time", "obs_nrmse_2", "peak_abs_U_1", "growth_ratio_aux")
+#: ``variant`` label of the main runs in the compare stage's tables
+#: (``stppc.comparison.DEFAULT_VARIANT``; not imported here, it would load numba).
+MAIN_VARIANTS = ("default",)
 
 
 # --------------------------------------------------------------------------- caching helpers
@@ -180,6 +183,8 @@ def baseline_singularity(metrics=None, record=None):
     t = agent = None
     if metrics is not None and {"controller", "metric", "value"} <= set(metrics.columns):
         m = metrics[metrics["controller"] == "ptftc"]
+        if "variant" in m.columns:  # the main baseline run, not its diagnostic variants
+            m = m[m["variant"].isin(MAIN_VARIANTS)]
         st = m[(m["metric"] == "singularity_time") & np.isfinite(m["value"])]
         if len(st):
             t = float(st["value"].min())
@@ -189,7 +194,8 @@ def baseline_singularity(metrics=None, record=None):
             elif "agent" in st.columns and int(st["agent"].iloc[0]) > 0:
                 agent = int(st.loc[st["value"].idxmin(), "agent"])
     for run in _runs(record):
-        if run.get("controller") == "ptftc" and run.get("status") == "singular":
+        if (run.get("controller") == "ptftc" and run.get("status") == "singular"
+                and run.get("variant", "default") in MAIN_VARIANTS):
             t = float(run["event_time"]) if t is None else t
             agent = run.get("event_agent") if agent is None else agent
     return None if t is None else (t, agent)

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import subprocess
 import sys
 import time
 import traceback
@@ -69,20 +68,6 @@ class Context:
 
 # --------------------------------------------------------------------------- stages
 
-def run_simulate(ctx: Context) -> Outcome:
-    from stppc import tracking
-
-    out = ctx.results / "simulate"
-    cfg = ctx.compose("config", [*ctx.overrides, f"out_dir={out}"])
-    if tracking.reusable(out, cfg, force=ctx.force) is not None:
-        return Outcome("reused", str(out))
-    from stppc import stages
-
-    rec = stages.simulate_stage(cfg, out, overrides=ctx.overrides)
-    return Outcome("reused" if rec.get("reused") else "computed", str(out),
-                   f"status {rec['status']}")
-
-
 def _module_present(name: str) -> bool:
     try:
         return importlib.util.find_spec(name) is not None
@@ -90,34 +75,77 @@ def _module_present(name: str) -> bool:
         return False
 
 
-def _subprocess_stage(module: str, args: list[str], where: str) -> Outcome:
-    """Run a stage entry point in its own process (used when the stage offers no in-process
-    function); its output goes to this terminal."""
-    proc = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, check=False)
-    if proc.returncode == 2:
-        raise BadInput(f"{module} rejected its input (see the message above)")
-    if proc.returncode != 0:
-        return Outcome("failed", where, f"{module} exited with status {proc.returncode}")
-    return Outcome("computed", where, f"via python -m {module}")
+def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
+    """Call a simulation stage function ``fn(cfg, out, overrides=...)`` as its entry point
+    does (:func:`pipelines.common.run_stage`): temporary files of a killed earlier attempt
+    removed, an unexpected error recorded as a ``failed`` run record."""
+    from stppc import tracking
+
+    ov = [*ctx.overrides, *(["force=true"] if ctx.force else [])]
+    tracking.remove_partial(out)
+    with tracking.failure_recorded(out, cfg, stage, ov):
+        return fn(cfg, out, overrides=ov)
 
 
-def _entry_point_stage(ctx: Context, stage: str, lacks: str) -> Outcome:
-    """A simulation stage run through its own entry point ``pipelines.<stage>``, writing to
-    ``<results>/<stage>``; missing when this checkout has no such module."""
+def _sim_stage(ctx: Context, stage: str, config_name: str, load) -> Outcome:
+    """A simulation stage writing ``<results>/<stage>``: reused when its run record matches
+    the composed config and the code (checked before ``load`` imports the stage's module,
+    which may pull in numba); else run through the function ``load()`` returns."""
+    from stppc import tracking
+
     out = ctx.results / stage
-    module = f"pipelines.{stage}"
-    if not _module_present(module):
-        return Outcome("missing", str(out), f"pipelines/{stage}.py is not in this checkout "
-                       f"(issue 3): no {lacks}")
-    return _subprocess_stage(module, [*ctx.overrides, f"out_dir={out}"], str(out))
+    cfg = ctx.compose(config_name, [*ctx.overrides, f"out_dir={out}"])
+    if tracking.reusable(out, cfg, force=ctx.force) is not None:
+        return Outcome("reused", str(out))
+    rec = _tracked(stage, load(), cfg, out, ctx)
+    return Outcome("reused" if rec.get("reused") else "computed", str(out),
+                   f"status {rec['status']}", {"record": rec})
+
+
+def _missing(stage: str, lacks: str) -> Outcome | None:
+    if _module_present(f"pipelines.{stage}"):
+        return None
+    return Outcome("missing", "", f"pipelines/{stage}.py is not in this checkout (issue 3): "
+                   f"no {lacks}")
+
+
+def run_simulate(ctx: Context) -> Outcome:
+    def load():
+        from stppc import stages
+
+        return stages.simulate_stage
+
+    return _sim_stage(ctx, "simulate", "config", load)
 
 
 def run_compare(ctx: Context) -> Outcome:
-    return _entry_point_stage(ctx, "compare", "compare/, metrics or claims tables")
+    missing = _missing("compare", "compare/ trajectories, metrics or claims tables")
+    if missing:
+        return missing
+    import pipelines.compare  # noqa: F401  (registers the compare schema with Hydra)
+    from stppc import comparison
+
+    o = _sim_stage(ctx, "compare", "compare", lambda: comparison.compare_stage)
+    rec = o.extra.get("record")
+    if rec:
+        o.detail = f"STPPC {rec['stppc_status']}, baseline {rec['baseline_status']}"
+    return o
 
 
 def run_ablate(ctx: Context) -> Outcome:
-    return _entry_point_stage(ctx, "ablate", "ablation_summary.parquet")
+    missing = _missing("ablate", "ablation_summary.parquet")
+    if missing:
+        return missing
+
+    def load():
+        from pipelines import ablate
+
+        return ablate.standard_set
+
+    o = _sim_stage(ctx, "ablate", "ablate", load)
+    if o.state != "reused" and o.extra["record"]["status"] != "ok":
+        o.state, o.detail = "failed", f"jobs: {o.extra['record'].get('jobs')}"
+    return o
 
 
 def run_figures(ctx: Context) -> Outcome:

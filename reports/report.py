@@ -110,7 +110,8 @@ if claims is not None:
     lines.append(f"- Claims of Section 4: {len(claims)} assessed; " + ", ".join(
         f"**{n}** {v}" for v, n in counts.items()) + ".")
 if metrics is not None:
-    base = metrics[(metrics["controller"] == "ptftc") & (metrics["metric"] == "singularity_time")]
+    base = metrics[(metrics["controller"] == "ptftc") & (metrics["metric"] == "singularity_time")
+                   & (metrics["variant"] == "default")]
     vals = base["value"].dropna()
     if len(vals):
         lines.append(f"- Baseline (ptftc, stand-in for ref. [30]) under the same saturation: "
@@ -262,39 +263,66 @@ for p in extras:
 # run as a whole.
 
 # %%
+def details(summary_text, table_html):
+    """A collapsed block (HTML <details>) holding a long table."""
+    return f"<details><summary>{html.escape(summary_text)}</summary>{table_html}</details>"
+
+
 if metrics is None:
     display(HTML(missing_box("compare/metrics.parquet (compare stage not run)")))
 else:
-    tab = metrics.pivot_table(index=["metric", "unit", "agent"], columns="controller",
-                              values="value", aggfunc="first", dropna=False)
-    tab = tab.dropna(how="all")
+    from stppc.metrics import worst_over_agents
+
+    main = metrics[metrics["variant"] == "default"] if "variant" in metrics else metrics
+    cols = {}
+    for run, d in main.groupby("run", sort=False):
+        w = worst_over_agents(d).set_index(["metric", "unit"])
+        name = f"{run} ({d['controller'].iloc[0]})"
+        cols[name] = w["value"]
+        cols[f"{name}: worst follower"] = w["worst_agent"].map(lambda a: a or "")
+    tab = pd.DataFrame(cols)
+    display(Markdown("Per-follower metrics are shown for the worst follower "
+                     "(`stppc.metrics.worst_over_agents`; 0 = a run-level metric)."))
     display(HTML(tab.map(fmt).to_html(classes="comparison", table_id="comparison")))
+    runs = pd.DataFrame.from_dict((cmp_rec or {}).get("runs", {}), orient="index")
+    if not runs.empty:
+        runs.index.name = "run"
+        display(Markdown("Every run of the compare stage (main runs, the alternative readings "
+                         "the ledger checks, and diagnostics):"))
+        display(HTML(runs.reset_index().map(fmt).to_html(index=False, classes="runs")))
+    full = metrics.pivot_table(index=["metric", "unit", "agent"], columns="run",
+                               values="value", aggfunc="first")
+    display(HTML(details("all metrics of all compare runs, per follower",
+                         full.map(fmt).to_html(classes="all-metrics"))))
 
 # %% [markdown]
 # ## Ablations
 #
 # Observer on/off x auxiliary system on/off x shift on/off, plus the alternative readings of
-# the auxiliary top and of the step-1 observer base (`ablate/ablation_summary.parquet`). Where
-# a metric is per follower, the table shows the worst follower (the largest value).
+# the auxiliary top (R5) and of the step-1 observer base (R8)
+# (`ablate/ablation_summary.parquet`: one row per job and metric, per-follower metrics reduced
+# to the worst follower).
 
 # %%
+HEADLINE = ("completed", "singularity_time", "t_enter_bounds", "max_abs_zeta_after_T_b",
+            "rms_tracking_error_after_T_b", "sat_fraction", "obs_nrmse_2", "peak_abs_U_1",
+            "growth_ratio_aux", "control_energy")
 if ablation is None:
     display(HTML(missing_box("ablate/ablation_summary.parquet (ablate stage not run)")))
 else:
-    label = "variant" if "variant" in ablation.columns else "job"
-    a = ablation
-    if "agent" in a.columns:
-        run_level = a[a["agent"] == 0]
-        per_agent = (a[a["agent"] != 0].groupby([label, "metric"], as_index=False)["value"]
-                     .max())
-        per_agent = per_agent[~per_agent.set_index([label, "metric"]).index.isin(
-            run_level.set_index([label, "metric"]).index)]
-        a = pd.concat([run_level[[label, "metric", "value"]], per_agent], ignore_index=True)
-    wide = a.pivot_table(index=label, columns="metric", values="value", aggfunc="first")
-    display(HTML(wide.T.map(fmt).to_html(classes="ablation", table_id="ablation")))
-    for col in ("status", "event_time", "event_agent"):
-        if col in ablation.columns:
-            display(HTML(ablation.drop_duplicates(label)[[label, col]].to_html(index=False)))
+    jobs = ablation.drop_duplicates("job").set_index("job")[["status", "event_time",
+                                                             "event_agent"]]
+    head = ablation[ablation["metric"].isin(HEADLINE)].pivot_table(
+        index="job", columns="metric", values="value", aggfunc="first")
+    head = jobs.join(head[[m for m in HEADLINE if m in head.columns]])
+    display(HTML(head.map(fmt).to_html(classes="ablation", table_id="ablation")))
+    units = ablation.drop_duplicates("metric").set_index("metric")["unit"]
+    display(Markdown("Units: " + ", ".join(f"{m} [{units[m]}]" for m in HEADLINE
+                                           if m in units.index and units[m])))
+    full = ablation.pivot_table(index=["metric", "unit"], columns="job", values="value",
+                                aggfunc="first")
+    display(HTML(details("all metrics of all ablation jobs (worst follower)",
+                         full.map(fmt).to_html(classes="all-metrics"))))
 
 # %% [markdown]
 # ## Engine speed

@@ -420,7 +420,7 @@ def fig_claims(claims: pd.DataFrame):
     """The claim ledger as a chart: one row per claim, coloured by verdict."""
     with style():
         n = len(claims)
-        fig, axes = _figure(size=(7.5, 0.45 * n + 1.0))
+        fig, axes = _figure(size=(5.5, 0.3 * n + 0.8))
         ax = axes[0, 0]
         ax.grid(False)
         for k, row in enumerate(claims.itertuples(index=False)):
@@ -437,7 +437,9 @@ def fig_claims(claims: pd.DataFrame):
 
 def fig_ablation(summary: pd.DataFrame, metric: str, label_col: str = "variant",
                  value_col: str = "value", agent=None):
-    """One metric across the ablation jobs (bar per job; agent 0 or the mean over agents)."""
+    """One metric across the ablation jobs: a bar per job (the mean of its rows: with one row
+    per job and metric, its value). Jobs without a value (NaN, e.g. no singularity) are
+    labelled ``n/a``; a log axis is used when the values span more than three decades."""
     d = summary[summary["metric"] == metric]
     if agent is not None and "agent" in d.columns:
         d = d[d["agent"] == agent]
@@ -445,9 +447,18 @@ def fig_ablation(summary: pd.DataFrame, metric: str, label_col: str = "variant",
     with style():
         fig, axes = _figure(size=(7.0, 0.35 * len(vals) + 1.2))
         ax = axes[0, 0]
-        ax.barh(range(len(vals)), vals.to_numpy(), color="#0072B2", gid="ablation")
-        ax.set_yticks(range(len(vals)))
-        ax.set_yticklabels(vals.index.astype(str))
+        y = np.arange(len(vals))
+        x = vals.to_numpy(dtype=float)
+        ax.barh(y, x, color="#9ecae1", gid="ablation")  # NaN: no bar
+        pos = x[np.isfinite(x) & (x > 0)]
+        if pos.size and pos.max() / pos.min() > 1e3:
+            ax.set_xscale("log")
+        for k in range(len(x)):  # every value written at the axis start (0 on a log axis)
+            ax.text(0.01, y[k], "n/a" if not np.isfinite(x[k]) else f"{x[k]:.3g}",
+                    transform=ax.get_yaxis_transform(), va="center", fontsize=7,
+                    color="0.1", gid="value")
+        ax.set_yticks(y)
+        ax.set_yticklabels(vals.index.astype(str), fontsize=7)
         unit = d["unit"].iloc[0] if "unit" in d.columns and len(d) else ""
         ax.set_xlabel(f"{metric}" + (f" [{unit}]" if unit else ""))
         ax.set_title(f"Ablation: {metric}")

@@ -131,11 +131,16 @@ def test_extras_and_render():
                                                                  "not reproduced"]})
     fig = figures.fig_claims(claims)
     assert gid_count(fig.axes[0], "verdict") == 2
-    summ = pd.DataFrame({"variant": ["a", "a", "b"], "metric": ["m"] * 3,
-                         "value": [1.0, 3.0, 5.0], "unit": ["s"] * 3, "agent": [1, 2, 1]})
+    summ = pd.DataFrame({"variant": ["a", "a", "b", "c"], "metric": ["m"] * 4,
+                         "value": [1.0, 3.0, 5.0, np.nan], "unit": ["s"] * 4,
+                         "agent": [1, 2, 1, 1]})
     ab = figures.fig_ablation(summ, "m")
     bars = [p.get_width() for p in ab.axes[0].patches if p.get_gid() == "ablation"]
-    np.testing.assert_allclose(bars, [2.0, 5.0], atol=1e-12)
+    np.testing.assert_allclose(bars, [2.0, 5.0, np.nan], atol=1e-12)
+    assert [t.get_text() for t in ab.axes[0].texts] == ["2", "5", "n/a"]
+    assert ab.axes[0].get_xscale() == "linear"
+    wide = summ.assign(value=[1.0, 1.0, 1e6, 2.0])
+    assert figures.fig_ablation(wide, "m").axes[0].get_xscale() == "log"
     png = figures.render(ab, "png", dpi=150)
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     pdf1, pdf2 = figures.render(ab, "pdf"), figures.render(ab, "pdf")

@@ -73,7 +73,7 @@ def short_results(root, t_end=8.0):
         rec = stages.simulate_stage(cfg, out)
         sim_rec = sim_rec or rec
         runs[ctrl] = (rec, io.read_parquet(out / "trajectories.parquet"))
-    traj = pd.concat([t.assign(run=c, controller=c, variant="paper") for c, (_, t) in
+    traj = pd.concat([t.assign(run=c, controller=c, variant="default") for c, (_, t) in
                       runs.items()], ignore_index=True)
     traj = traj[["run", "controller", "variant"] + [c for c in traj.columns
                                                    if c not in ("run", "controller", "variant")]]
@@ -81,7 +81,7 @@ def short_results(root, t_end=8.0):
     io.write_parquet(traj, cmp_dir / "trajectories.parquet")
     base = runs["ptftc"][0]
     metrics = pd.DataFrame([
-        {"run": c, "controller": c, "variant": "paper", "agent": 0,
+        {"run": c, "controller": c, "variant": "default", "agent": 0,
          "metric": "singularity_time", "unit": "s",
          "value": r["event_time"] if r["status"] == "singular" else float("nan")}
         for c, (r, _) in runs.items()])
