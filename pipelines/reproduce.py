@@ -23,7 +23,6 @@ Exit status: 0 when every available stage finished, 1 when one failed, 2 on bad 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 import time
 import traceback
@@ -68,11 +67,11 @@ class Context:
 
 # --------------------------------------------------------------------------- stages
 
-def _module_present(name: str) -> bool:
-    try:
-        return importlib.util.find_spec(name) is not None
-    except ModuleNotFoundError:
-        return False
+def _stage_present(stage: str) -> bool:
+    """Whether this checkout has the stage's entry point and config (looked up as files next
+    to this module, not on the import path, which an editable install may point elsewhere)."""
+    return (ROOT / "pipelines" / f"{stage}.py").is_file() and \
+        (ROOT / "conf" / f"{stage}.yaml").is_file()
 
 
 def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
@@ -103,7 +102,7 @@ def _sim_stage(ctx: Context, stage: str, config_name: str, load) -> Outcome:
 
 
 def _missing(stage: str, lacks: str) -> Outcome | None:
-    if _module_present(f"pipelines.{stage}"):
+    if _stage_present(stage):
         return None
     return Outcome("missing", "", f"pipelines/{stage}.py is not in this checkout (issue 3): "
                    f"no {lacks}")

@@ -367,12 +367,14 @@ def fig6_baseline(stppc: pd.DataFrame, baseline: pd.DataFrame, agent: int, u_min
 
 def fig7_observer(traj: pd.DataFrame, orders=None, units=PENDULUM_UNITS):
     """Figure 7: estimated composite disturbance d_hat_j (dashed) against the true d_true_j
-    (solid) of every follower, one panel per order j (default all j = 1..n)."""
+    (solid) of every follower (left), and the estimation error d_hat_j - d_true_j (right),
+    one row per order j (default all j = 1..n)."""
     orders = list(orders or range(1, order_of(traj) + 1))
     with style():
-        fig, axes = _figure(len(orders), 1, size=(7.0, 2.4 * len(orders) + 0.6), sharex=True)
+        fig, axes = _figure(len(orders), 2, size=(10.0, 2.4 * len(orders) + 0.6), sharex=True,
+                            gridspec_kw={"width_ratios": [1.6, 1]})
         for r, j in enumerate(orders):
-            ax = axes[r, 0]
+            ax, err = axes[r, 0], axes[r, 1]
             for k, a in enumerate(agents_of(traj)):
                 d = one_agent(traj, a)
                 c = f"C{k}"
@@ -380,10 +382,19 @@ def fig7_observer(traj: pd.DataFrame, orders=None, units=PENDULUM_UNITS):
                         label=f"$d_{{{a},{j}}}$ true")
                 ax.plot(d["t"], d[f"d_hat_{j}"], color=c, ls="--", lw=1.0,
                         label=rf"$\hat d_{{{a},{j}}}$ estimate")
-            ax.set_ylabel(f"$d_{{{j}}}${_unit(units, f'd_{j}')}")
+                err.plot(d["t"], d[f"d_hat_{j}"] - d[f"d_true_{j}"], color=c, lw=0.9,
+                         label=f"follower {a}")
+            unit = _unit(units, f"d_{j}")
+            ax.set_ylabel(f"$d_{{{j}}}${unit}")
             ax.set_title(f"composite disturbance, order $j = {j}$", loc="left")
-            legend_right(ax, fontsize=7)
+            err.set_ylabel(rf"$\hat d_{{{j}}} - d_{{{j}}}${unit}")
+            err.set_title("estimation error", loc="left")
+            legend_right(err, fontsize=7)
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6),
+                   fontsize=7)
         _tlabel(axes[-1, 0], units)
+        _tlabel(axes[-1, 1], units)
     return fig
 
 

@@ -114,9 +114,12 @@ def test_fig6_baseline_marks_singularity():
 
 def test_fig7_observer_panels_per_order():
     fig = figures.fig7_observer(synthetic(2, order=3))
-    assert len(fig.axes) == 3
-    labs = labels(fig.axes[1])
+    assert len(fig.axes) == 6  # rows j = 1..3; signals left, estimation error right
+    labs = labels(fig.axes[2])
     assert "$d_{1,2}$ true" in labs and r"$\hat d_{2,2}$ estimate" in labs and len(labs) == 4
+    err = fig.axes[3].get_lines()[1]  # follower 2, j = 2: 0.2 (sin(t - 0.05) - sin(t))
+    np.testing.assert_allclose(err.get_ydata(), 0.2 * (np.sin(T - 0.05) - np.sin(T)),
+                               atol=1e-12)
 
 
 def test_fig8_auxiliary_grid():
