@@ -26,7 +26,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # simulate, compare, ablate, figures, report in one process; unchanged stages are reused.
-# Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25"
+# Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25";
+# for one stage only: ARGS="compare:baseline.T_p=2.5 figures:dpi=300"
 reproduce: $(STAMP)
 	$(PY) -m pipelines.reproduce $(ARGS)
 
@@ -38,6 +39,20 @@ bench: $(STAMP)
 
 simulate: $(STAMP)
 	$(PY) -m pipelines.simulate out_dir=results/paper/simulate
+
+compare: $(STAMP)
+	$(PY) -m pipelines.compare out_dir=results/paper/compare
+
+# the standard ablation set (stppc.ablation.STANDARD_SET) as Hydra multiruns
+ablate: $(STAMP)
+	$(PY) -m pipelines.ablate out_dir=results/paper/ablate
+
+# tolerance gate against tests/golden/paper_metrics.json; only `make golden` rewrites it
+check: $(STAMP)
+	$(PY) -m pipelines.check
+
+golden: $(STAMP)
+	$(PY) -m pipelines.check gate.mode=golden
 
 figures: $(STAMP)
 	$(PY) -m pipelines.figures

@@ -16,7 +16,9 @@ the hash of their input files and code (:func:`pipelines.figures.stage_key`). He
 with nothing changed takes about a second or two. A stage whose code is not in this checkout
 is reported as missing and the later stages still run on what exists.
 
-``overrides`` (Hydra syntax, e.g. ``saturation.u_max=25``) apply to the simulation stages.
+``overrides`` (Hydra syntax) apply to the simulation stages (simulate, compare, ablate), e.g.
+``saturation.u_max=25``; prefixed with a stage name and a colon they apply to that stage only,
+e.g. ``compare:baseline.T_p=2.5`` (a key only the compare config has) or ``figures:dpi=300``.
 Exit status: 0 when every available stage finished, 1 when one failed, 2 on bad input.
 """
 
@@ -31,6 +33,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("simulate", "compare", "ablate", "figures", "report")
+SIM_STAGES = ("simulate", "compare", "ablate")
 
 
 @dataclass
@@ -51,8 +54,13 @@ class Context:
         self.build = Path(build)
         self.overrides = list(overrides)
         self.force = force
-        #: extra overrides of the figures and report configs, by stage name
+        #: extra overrides of single stages, by stage name
         self.stage_overrides = dict(stage_overrides or {})
+
+    def for_stage(self, stage: str) -> list[str]:
+        """The overrides of one stage: the shared ones (simulation stages only), then its own."""
+        shared = self.overrides if stage in SIM_STAGES else []
+        return [*shared, *self.stage_overrides.get(stage, [])]
 
     def compose(self, config_name: str, overrides=()) -> dict:
         """The plain resolved config of ``config_name`` with ``overrides`` (as the entry
@@ -80,7 +88,7 @@ def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
     removed, an unexpected error recorded as a ``failed`` run record."""
     from stppc import tracking
 
-    ov = [*ctx.overrides, *(["force=true"] if ctx.force else [])]
+    ov = [*ctx.for_stage(stage), *(["force=true"] if ctx.force else [])]
     tracking.remove_partial(out)
     with tracking.failure_recorded(out, cfg, stage, ov):
         return fn(cfg, out, overrides=ov)
@@ -93,7 +101,7 @@ def _sim_stage(ctx: Context, stage: str, config_name: str, load) -> Outcome:
     from stppc import tracking
 
     out = ctx.results / stage
-    cfg = ctx.compose(config_name, [*ctx.overrides, f"out_dir={out}"])
+    cfg = ctx.compose(config_name, [*ctx.for_stage(stage), f"out_dir={out}"])
     if tracking.reusable(out, cfg, force=ctx.force) is not None:
         return Outcome("reused", str(out))
     rec = _tracked(stage, load(), cfg, out, ctx)
@@ -152,7 +160,7 @@ def run_figures(ctx: Context) -> Outcome:
 
     out = ctx.build / "figures"
     cfg = ctx.compose("figures", [f"results={ctx.results}", f"out_dir={out}",
-                                  *ctx.stage_overrides.get("figures", [])])
+                                  *ctx.for_stage("figures")])
     rec = figures_stage(cfg)
     n = sum(1 for f in rec["figures"] if f.startswith("fig"))
     detail = f"{n} of 8 paper figures"
@@ -168,7 +176,7 @@ def run_report(ctx: Context) -> Outcome:
 
     out = ctx.build / "report.html"
     cfg = ctx.compose("report", [f"results={ctx.results}", f"figures={ctx.build / 'figures'}",
-                                 f"out={out}", *ctx.stage_overrides.get("report", [])])
+                                 f"out={out}", *ctx.for_stage("report")])
     rec = report_stage(cfg)
     return Outcome("reused" if rec["reused"] else "computed", str(out))
 
@@ -186,7 +194,8 @@ class BadInput(Exception):
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m pipelines.reproduce",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("overrides", nargs="*", help="Hydra overrides for the simulation stages")
+    p.add_argument("overrides", nargs="*", help="Hydra overrides for the simulation stages; "
+                   "STAGE:key=value for one stage only")
     p.add_argument("--results", default="results/paper", help="tables (default %(default)s)")
     p.add_argument("--build", default="reports/build",
                    help="figures and report (default %(default)s)")
@@ -203,6 +212,21 @@ def stage_list(text: str) -> list[str]:
         raise argparse.ArgumentTypeError(f"unknown stage {bad or text!r}; stages: "
                                          f"{', '.join(STAGES)}")
     return names
+
+
+def split_overrides(items) -> tuple[list[str], dict]:
+    """Shared overrides and ``STAGE:override`` ones by stage."""
+    shared, own = [], {}
+    for item in items:
+        head, sep, rest = item.partition(":")
+        if sep and "=" not in head and head.isidentifier():
+            if head not in STAGES:
+                raise ValueError(f"unknown stage {head!r} in override {item!r}; stages: "
+                                 f"{', '.join(STAGES)}")
+            own.setdefault(head, []).append(rest)
+        else:
+            shared.append(item)
+    return shared, own
 
 
 def line(k, stage, text):
@@ -268,7 +292,12 @@ def summary(ctx: Context, outcomes: dict, wall: float) -> int:
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     t0 = time.perf_counter()
-    ctx = Context(args.results, args.build, args.overrides, force=args.force)
+    try:
+        shared, own = split_overrides(args.overrides)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    ctx = Context(args.results, args.build, shared, force=args.force, stage_overrides=own)
     try:
         outcomes = reproduce(ctx, only=args.only)
     except BadInput as exc:
