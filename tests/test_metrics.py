@@ -1,0 +1,142 @@
+import math
+
+import numpy as np
+import pytest
+
+from stppc import metrics
+from stppc.layout import channel_names
+from stppc.simulate import Result
+
+CFG = {"controller": {"name": "stppc", "T_a": 0.5, "T_b": 2.0, "F_inf": 0.05},
+       "plant": {"kind": "pendulum", "order": 2},
+       "solver": {"sample_dt": 0.01, "t_end": 4.0}}
+
+
+def synthetic(t, n_agents=1, status="ok", **channels):
+    """A Result whose channels are zero except the given ones (arrays of shape (samples,)
+    or (samples, N)); bounds default to +-1."""
+    names = channel_names(2)
+    obs = np.zeros((t.size, n_agents, len(names)))
+    obs[:, :, names.index("lower")] = -1.0
+    obs[:, :, names.index("upper")] = 1.0
+    for name, x in channels.items():
+        x = np.asarray(x, dtype=float)
+        obs[:, :, names.index(name)] = x[:, None] if x.ndim == 1 else x
+    ev = None if status == "ok" else float(t[-1])
+    return Result(t, obs, status, ev, None if status == "ok" else 1, 2)
+
+
+def value(df, metric, agent=1):
+    row = df[(df["metric"] == metric) & (df["agent"] == agent)]
+    assert len(row) == 1, metric
+    return float(row["value"].iloc[0])
+
+
+T = np.round(np.arange(0, 401) * 0.01, 10)  # 0 .. 4 s
+
+
+def test_episodes_and_first_time_staying():
+    m = np.array([0, 1, 1, 0, 0, 1, 0, 1], bool)
+    assert metrics.episodes(m) == [(1, 2), (5, 5), (7, 7)]
+    assert metrics.episodes(np.zeros(3, bool)) == []
+    t = np.arange(5.0)
+    assert metrics.first_time_staying(t, np.array([0, 1, 0, 1, 1], bool)) == 3.0
+    assert metrics.first_time_staying(t, np.ones(5, bool)) == 0.0
+    assert metrics.first_time_staying(t, np.array([1, 1, 1, 1, 0], bool)) == math.inf
+
+
+def test_growth_ratio():
+    t = np.linspace(0, 10, 101)
+    assert metrics.growth_ratio(t, np.exp(-t)) < 0.01
+    np.testing.assert_allclose(metrics.growth_ratio(t, t), 10.0 / 5.0, rtol=1e-12)
+    assert metrics.growth_ratio(t, np.zeros_like(t)) == 1.0
+    assert metrics.growth_ratio(t, np.where(t > 6, 1.0, 0.0)) == math.inf
+    assert metrics.growth_ratio(t, np.where(t > 6, np.nan, 0.0)) == math.inf
+
+
+def test_settling_violation_and_tracking_metrics():
+    zeta = 0.5 * np.exp(-T)  # |zeta| <= 0.05 from t = ln 10 = 2.3026 s
+    zeta[T >= 3.0] = 0.0
+    zeta[(T >= 3.0) & (T < 3.1)] = 1.5  # outside the +-1 bounds for 10 samples
+    y0 = np.sin(T)
+    df = metrics.compute(synthetic(T, zeta=zeta, y=y0 + 0.1, y_leader=y0), CFG, run="r")
+    assert value(df, "settling_time") == pytest.approx(3.1)  # back inside F_inf after the jump
+    assert value(df, "bound_violations") == 1
+    assert value(df, "first_violation_time") == pytest.approx(3.0)
+    assert value(df, "t_enter_bounds") == pytest.approx(3.1)
+    assert value(df, "max_abs_zeta_after_T_b") == pytest.approx(1.5)
+    assert value(df, "abs_zeta_at_T_b") == pytest.approx(0.5 * math.exp(-2.0))
+    np.testing.assert_allclose(value(df, "rms_tracking_error_after_T_b"), 0.1, rtol=1e-12)
+    assert value(df, "zeta0_utilisation") == pytest.approx(0.5)
+    assert value(df, "bound_utilisation_max") == pytest.approx(1.5)
+    # fraction of the 201 samples t >= 2 with |zeta| <= 0.05: from 2.31 to 3.0, and after 3.1
+    within = np.mean(np.abs(zeta[T >= 2.0]) <= 0.05)
+    assert value(df, "frac_within_F_inf_after_T_b") == pytest.approx(within)
+    assert 0.0 < within < 1.0
+
+
+def test_saturation_episodes_and_input_metrics():
+    sat = ((T >= 0.0) & (T < 0.2)) | ((T >= 1.0) & (T <= 1.5)) | (T >= 3.5)
+    v = np.where(sat, 30.0, 10.0)
+    v[0] = -3000.0
+    u = np.clip(v, -20, 20)
+    half = np.where(T >= 1.2, 2.0, 1.0)  # bounds widen during the first episode after T_a
+    zeta = np.where((T >= 1.0) & (T < 2.0), 0.3, 0.01)
+    df = metrics.compute(synthetic(T, v=v, u=u, saturated=sat, lower=-half, upper=half,
+                                   zeta=zeta), CFG, run="r")
+    assert value(df, "sat_episodes") == 3
+    assert value(df, "sat_episodes_after_T_a") == 2
+    assert value(df, "sat_startup_end") == pytest.approx(0.19)
+    assert value(df, "sat_start_1") == pytest.approx(1.0)
+    assert value(df, "sat_end_1") == pytest.approx(1.5)
+    assert value(df, "sat_start_2") == pytest.approx(3.5)
+    assert value(df, "sat_end_2") == pytest.approx(4.0)
+    assert value(df, "sat_zeta_start_1") == pytest.approx(0.3)
+    assert value(df, "sat_widening_1") == pytest.approx(1.0)
+    assert value(df, "sat_widening_2") == pytest.approx(0.0)
+    assert value(df, "sat_fraction") == pytest.approx(np.mean(sat))
+    assert value(df, "peak_abs_v") == 3000.0
+    assert value(df, "peak_abs_v_after_T_a") == 30.0
+    assert value(df, "peak_abs_u") == 20.0
+    np.testing.assert_allclose(value(df, "control_energy"), np.trapezoid(u**2, T), rtol=1e-12)
+
+
+def test_observer_error_after_T_a():
+    d_true = np.sin(3 * T)
+    d_hat = d_true + np.where(T < 0.5, 5.0, 0.01)  # a large start-up error is not counted
+    df = metrics.compute(synthetic(T, d_hat_2=d_hat, d_true_2=d_true), CFG, run="r")
+    np.testing.assert_allclose(value(df, "obs_rmse_2"), 0.01, rtol=1e-9)
+    np.testing.assert_allclose(value(df, "obs_max_error_2"), 0.01, rtol=1e-9)
+    scale = np.sqrt(np.mean(d_true[T >= 0.5] ** 2))
+    np.testing.assert_allclose(value(df, "obs_nrmse_2"), 0.01 / scale, rtol=1e-9)
+
+
+def test_run_level_metrics_and_truncated_run():
+    t = T[T <= 1.5]
+    df = metrics.compute(synthetic(t, status="singular"), CFG, run="r", variant="v")
+    assert set(df.columns) == set(metrics.COLUMNS)
+    assert value(df, "status_code", 0) == 1
+    assert value(df, "singularity_time", 0) == pytest.approx(1.5)
+    assert value(df, "completed", 0) == 0
+    # nothing after T_b = 2 s: not measurable
+    assert math.isnan(value(df, "max_abs_zeta_after_T_b"))
+    assert math.isnan(value(df, "rms_tracking_error_after_T_b"))
+    ok = metrics.compute(synthetic(T), CFG, run="r")
+    assert value(ok, "completed", 0) == 1
+    assert math.isnan(value(ok, "singularity_time", 0))
+
+
+def test_worst_over_agents_and_view():
+    zeta = np.stack([0.01 * np.ones_like(T), 0.2 * np.ones_like(T)], axis=1)
+    df = metrics.compute(synthetic(T, n_agents=2, zeta=zeta), CFG, run="r")
+    w = metrics.worst_over_agents(df).set_index("metric")
+    assert w.loc["max_abs_zeta_after_T_b", "value"] == pytest.approx(0.2)
+    assert w.loc["max_abs_zeta_after_T_b", "worst_agent"] == 2
+    assert w.loc["frac_within_F_inf_after_T_b", "value"] == 0.0  # smaller is worse
+    assert w.loc["frac_within_F_inf_after_T_b", "worst_agent"] == 2
+    assert w.loc["status_code", "worst_agent"] == 0
+    assert not any(m.startswith("sat_start_") for m in w.index)
+    view = metrics.View(df, "r")
+    np.testing.assert_allclose(view.agents("max_abs_zeta_after_T_b"), [0.01, 0.2])
+    assert view.status() == "ok"
+    assert view.orders("obs_nrmse") == [1, 2]
