@@ -1,0 +1,27 @@
+"""Compare stage: ``python -m pipelines.compare [overrides]``.
+
+STPPC and the baseline stand-in ``ptftc`` on the same scenario (and the variants the claim
+ledger needs); writes ``trajectories.parquet``, ``metrics.parquet``, ``claims.parquet`` and
+``run.json`` into ``out_dir`` (:func:`stppc.comparison.compare_stage`).
+"""
+
+from __future__ import annotations
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+from pipelines.common import CONF_DIR, guarded, run_stage
+from stppc import comparison
+
+ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="compare")
+@guarded
+def main(cfg: DictConfig) -> dict:
+    return run_stage("compare", comparison.compare_stage, cfg)
+
+
+if __name__ == "__main__":
+    main()

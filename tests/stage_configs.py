@@ -1,0 +1,32 @@
+"""Helpers of the stage tests: compose the compare/check configs like their entry points do
+(plain dicts), and run an entry point in its own process."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from tests.conftest import CONF
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def compose_stage(config_name: str, overrides=()) -> dict:
+    import pipelines.compare  # noqa: F401  (registers compare_schema)
+
+    with initialize_config_dir(version_base="1.3", config_dir=CONF):
+        cfg = compose(config_name=config_name, overrides=list(overrides))
+    d = OmegaConf.to_container(cfg, resolve=False)
+    d.pop("hydra", None)
+    d["out_dir"] = None
+    return d
+
+
+def run_module(module: str, *args, timeout=600) -> subprocess.CompletedProcess:
+    """``python -m module args...`` from the repository root, output captured."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(ROOT / ".numba_cache")}
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, check=False,
+                          capture_output=True, text=True, env=env, timeout=timeout)
