@@ -1,0 +1,92 @@
+import pytest
+
+from stppc import ablation, io, tracking
+from tests.conftest import compose_plain
+from tests.stage_configs import run_module
+
+SHORT = ["solver.t_end=1.0"]
+
+
+def _job(root, name, overrides=()):
+    cfg = compose_plain([*SHORT, *overrides])
+    out = root / name
+    cfg["out_dir"] = str(out)
+    return ablation.job_stage(cfg, out, overrides=list(overrides), variant=name)
+
+
+def test_job_writes_trajectories_metrics_and_record(tmp_path):
+    rec = _job(tmp_path, "aux=off", ["aux=off"])
+    out = tmp_path / "aux=off"
+    assert rec["variant"] == "aux=off" and rec["stage"] == "ablate"
+    m = io.read_parquet(out / "metrics.parquet")
+    assert set(m["run"]) == {"aux=off"} and set(m["variant"]) == {"aux=off"}
+    traj = io.read_parquet(out / "trajectories.parquet")
+    assert traj["t"].max() == pytest.approx(1.0)
+    assert _job(tmp_path, "aux=off", ["aux=off"]).get("reused") is True
+
+
+def test_aggregate_keeps_failed_and_interrupted_jobs(tmp_path):
+    _job(tmp_path, "aux=on", ["aux=on"])
+    _job(tmp_path, "aux=off", ["aux=off"])
+    failed = tmp_path / "observer=off"
+    failed.mkdir()
+    with (pytest.raises(RuntimeError),
+          tracking.failure_recorded(failed, compose_plain(SHORT), "ablate")):
+        raise RuntimeError("job crashed")
+    interrupted = tmp_path / "shift=off"
+    interrupted.mkdir()
+    (interrupted / "trajectories.parquet").write_bytes(b"truncated")
+    (tmp_path / ".hidden").mkdir()
+    (tmp_path / ".hidden" / "x").write_text("not a job")
+
+    summary = ablation.aggregate(tmp_path)
+    assert (tmp_path / ablation.SUMMARY_NAME).is_file()
+    jobs = summary.drop_duplicates("job").set_index("job")["status"].to_dict()
+    assert jobs == {"aux=on": "ok", "aux=off": "ok", "observer=off": "failed",
+                    "shift=off": "incomplete"}
+    assert not summary.duplicated(["job", "metric"]).any()  # one row per job and metric
+    completed = summary[summary["metric"] == "completed"].set_index("job")["value"]
+    assert completed["aux=on"] == 1.0 and completed["observer=off"] == 0.0
+    assert completed["shift=off"] == 0.0
+    worst = summary.query("job == 'aux=on' and metric == 'peak_abs_U_1'")
+    per_agent = io.read_parquet(tmp_path / "aux=on" / "metrics.parquet").query(
+        "metric == 'peak_abs_U_1'")
+    assert worst["value"].iloc[0] == per_agent["value"].max()
+    assert worst["worst_agent"].iloc[0] == per_agent.loc[per_agent["value"].idxmax(), "agent"]
+
+
+def test_multirun_callback_and_standalone_aggregation_after_a_failed_job(tmp_path):
+    ok_sweep = tmp_path / "ok"
+    p = run_module("pipelines.ablate", "-m", "aux=on,off", *SHORT, f"hydra.sweep.dir={ok_sweep}")
+    assert p.returncode == 0, p.stderr
+    summary = io.read_parquet(ok_sweep / ablation.SUMMARY_NAME)  # written by the callback
+    assert set(summary["job"]) == {"aux=on,solver.t_end=1.0", "aux=off,solver.t_end=1.0"}
+
+    bad_sweep = tmp_path / "bad"
+    p = run_module("pipelines.ablate", "-m", "controller.c=[52,58],[-1,58]", *SHORT,
+             f"hydra.sweep.dir={bad_sweep}")
+    assert p.returncode != 0
+    assert not (bad_sweep / ablation.SUMMARY_NAME).exists()  # Hydra skipped the callback
+    p = run_module("stppc.ablation", "aggregate", str(bad_sweep))
+    assert p.returncode == 0, p.stderr
+    summary = io.read_parquet(bad_sweep / ablation.SUMMARY_NAME)
+    assert set(summary["job"]) == {"controller.c=[52,58],solver.t_end=1.0"}
+    assert set(summary["status"]) == {"ok"}
+    assert run_module("stppc.ablation", "aggregate", str(tmp_path / "none")).returncode == 2
+
+
+@pytest.mark.slow
+def test_standard_set_driver(tmp_path):
+    out = tmp_path / "ablate"
+    p = run_module("pipelines.ablate", f"out_dir={out}", *SHORT)
+    assert p.returncode == 0, p.stderr + p.stdout
+    rec = io.read_json(out / "run.json")
+    assert rec["status"] == "ok"
+    expected = {f"aux={a},observer={o},shift={s}" for a in ("on", "off") for o in ("on", "off")
+                for s in ("on", "off")} | {"controller.aux_top=integrated",
+                                           "controller.observer_base=barrier"}
+    assert set(rec["jobs"]) == expected  # the passed-on horizon is not in the job names
+    summary = io.read_parquet(out / ablation.SUMMARY_NAME)
+    assert set(summary["job"]) == expected
+    cfg = io.read_json(out / "controller.aux_top=integrated" / "run.json")["config"]
+    assert cfg["controller"]["aux_top"] == "integrated" and cfg["solver"]["t_end"] == 1.0
