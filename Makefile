@@ -40,6 +40,20 @@ bench: $(STAMP)
 simulate: $(STAMP)
 	$(PY) -m pipelines.simulate out_dir=results/paper/simulate
 
+compare: $(STAMP)
+	$(PY) -m pipelines.compare out_dir=results/paper/compare
+
+# the standard ablation set (stppc.ablation.STANDARD_SET) as Hydra multiruns
+ablate: $(STAMP)
+	$(PY) -m pipelines.ablate out_dir=results/paper/ablate
+
+# tolerance gate against tests/golden/paper_metrics.json; only `make golden` rewrites it
+check: $(STAMP)
+	$(PY) -m pipelines.check
+
+golden: $(STAMP)
+	$(PY) -m pipelines.check gate.mode=golden
+
 figures: $(STAMP)
 	$(PY) -m pipelines.figures
 
