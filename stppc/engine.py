@@ -3,6 +3,16 @@
 
 Every equation lives in its part module (performance, plant, leader, auxiliary, observer,
 controller, baseline); :func:`closed_loop_rhs` only wires them together for all agents.
+
+Work that depends on t only (leader y_0, shift T(t), bound F(t) when F_0 and F_inf are the same
+for every agent, disturbances that are the same for every agent) is evaluated once per distinct
+time by :func:`time_terms` and shared by all agents; the RK4 integrator evaluates it three times
+per step (at t_k, at t_k + dt/2 for stages 2 and 3, and at t_k + dt).
+
+Kernel functions are compiled with ``error_model="numpy"`` (a division by zero gives inf/nan,
+which the integrator records as ``singular`` or ``diverged``, instead of raising inside the
+compiled loop) and the right-hand side is inlined into the RK4 loop at a single call site, so
+that no array arguments are passed (and reference-counted) per stage.
 """
 
 from __future__ import annotations
@@ -12,31 +22,411 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .auxiliary import auxiliary_rate, auxiliary_top
-from .baseline import actuator_fault, predefined_time_term, prescribed_time_bound
-from .controller import (
-    adaptive_rate,
-    control_law,
-    dsc_filter_rate,
-    error_coordinate,
-    saturation,
-    virtual_control,
-    virtual_control_first,
-)
+from . import auxiliary, baseline, controller, leader, observer, performance, plant
 from .layout import (
-    A_BETA, A_F0, A_FINF, A_GU, A_RHO, A_TAU, A_UBAR, A_UMAX, A_UMIN,
-    F_ADAPT, F_AUX, F_AUXTOP, F_CTRL, F_FFORM, F_OBS, F_OBSBASE, F_SHIFT, F_THETA,
-    G_BL, G_BU, G_C, G_GAMMA, G_KCUB, G_KD, G_KLIN, G_KSIN, G_R, G_SIGMA, G_TH0, G_X0,
-    NSC, NST, S_AF, S_KAPPA, S_LAMP, S_LOFF, S_LOM, S_LPH, S_PTG, S_TA, S_TB, S_TP,
-    ST_AGENT, ST_CODE, ST_NSAMP, ST_TIME, n_channels, n_states,
+    A_BETA,
+    A_F0,
+    A_FINF,
+    A_GU,
+    A_RHO,
+    A_TAU,
+    A_UBAR,
+    A_UMAX,
+    A_UMIN,
+    F_ADAPT,
+    F_AUX,
+    F_AUXTOP,
+    F_CTRL,
+    F_FFORM,
+    F_OBS,
+    F_OBSBASE,
+    F_SHIFT,
+    F_THETA,
+    G_BL,
+    G_BU,
+    G_C,
+    G_GAMMA,
+    G_KCUB,
+    G_KD,
+    G_KLIN,
+    G_KSIN,
+    G_R,
+    G_SIGMA,
+    G_TH0,
+    G_X0,
+    NSC,
+    S_AF,
+    S_KAPPA,
+    S_LAMP,
+    S_LOFF,
+    S_LOM,
+    S_LPH,
+    S_PTG,
+    S_TA,
+    S_TB,
+    S_TP,
+    ST_AGENT,
+    ST_CODE,
+    ST_NSAMP,
+    ST_TIME,
+    n_channels,
+    n_states,
 )
-from .leader import leader_derivative
-from .observer import observer_estimate, observer_rate
-from .performance import barrier_partials, barrier_transform, performance_bound, shift_function
-from .plant import disturbance, nonlinearity
+
+#: Options of every kernel function: division by zero gives inf/nan (recorded as ``diverged`` or
+#: ``singular`` by the integrator) instead of raising inside the compiled loop.
+KERNEL_OPTIONS = {"cache": True, "error_model": "numpy"}
 
 
-@njit(cache=True)
+def _inline(part):
+    """The part module's own function, compiled from its Python source for inlining into the
+    kernel (same code, one definition; only the compilation options differ)."""
+    return njit(inline="always", **KERNEL_OPTIONS)(part.py_func)
+
+
+auxiliary_rate = _inline(auxiliary.auxiliary_rate)
+auxiliary_top = _inline(auxiliary.auxiliary_top)
+actuator_fault = _inline(baseline.actuator_fault)
+predefined_time_term = _inline(baseline.predefined_time_term)
+prescribed_time_bound = _inline(baseline.prescribed_time_bound)
+adaptive_rate = _inline(controller.adaptive_rate)
+control_law = _inline(controller.control_law)
+dsc_filter_rate = _inline(controller.dsc_filter_rate)
+error_coordinate = _inline(controller.error_coordinate)
+saturation = _inline(controller.saturation)
+virtual_control = _inline(controller.virtual_control)
+virtual_control_first = _inline(controller.virtual_control_first)
+leader_derivative = _inline(leader.leader_derivative)
+observer_estimate = _inline(observer.observer_estimate)
+observer_rate = _inline(observer.observer_rate)
+barrier_partials = _inline(performance.barrier_partials)
+barrier_transform = _inline(performance.barrier_transform)
+performance_bound = _inline(performance.performance_bound)
+shift_function = _inline(performance.shift_function)
+disturbance = _inline(plant.disturbance)
+nonlinearity = _inline(plant.nonlinearity)
+
+# Layout of the time-only terms array ``tt`` (length NTT + n): T, T', y_0, F, F' (F, F' only
+# when shared by all agents), then d_j(t) for each order j whose disturbance is shared.
+TT_T, TT_TD, TT_Y0, TT_F, TT_FD = range(5)
+NTT = 5
+# Columns of the per-agent work array ``W`` (N, NW) passed from phase 1 to phase 2 of the RHS.
+(W_ZETA, W_DELTA, W_MARGIN, W_L1, W_U1, W_F, W_FD, W_PL, W_PU, W_S, W_PSI, W_PSIL, W_PSIU,
+ W_PSIT) = range(14)  # columns of W (N, NW)
+NW = 14
+
+
+@njit(**KERNEL_OPTIONS)
+def _bound(t, f_0, f_inf, scen, flags):
+    """F(t), F'(t) of the configured controller: eq. (5) for STPPC, the prescribed-time bound
+    of the ref. [30] stand-in otherwise."""
+    if flags[F_CTRL] == 0:
+        return performance_bound(t, f_0, f_inf, scen[S_TB], flags[F_FFORM], scen[S_AF])
+    return prescribed_time_bound(t, f_0, f_inf, scen[S_TP], scen[S_KAPPA])
+
+
+@njit(**KERNEL_OPTIONS)
+def shared_terms(agent, dist, shared):
+    """Which time-only terms are the same for every agent: ``shared[0]`` = 1 when F_0 and F_inf
+    are equal across agents, ``shared[1 + j]`` = 1 when the disturbance rows of order j are."""
+    N = agent.shape[0]
+    n = dist.shape[1]
+    shared[0] = 1
+    for i in range(1, N):
+        if agent[i, A_F0] != agent[0, A_F0] or agent[i, A_FINF] != agent[0, A_FINF]:
+            shared[0] = 0
+    for j in range(n):
+        shared[1 + j] = 1
+        for i in range(1, N):
+            for m in range(dist.shape[2]):
+                for c in range(dist.shape[3]):
+                    if dist[i, j, m, c] != dist[0, j, m, c]:
+                        shared[1 + j] = 0
+
+
+@njit(inline='always', **KERNEL_OPTIONS)
+def time_terms(t, agent, scen, flags, dist, shared, tt):
+    """Fill ``tt`` with the terms that depend on t only (layout ``TT_*``)."""
+    n = dist.shape[1]
+    if flags[F_SHIFT] != 0:
+        T, Td = shift_function(t, scen[S_TA])
+    else:
+        T, Td = 1.0, 0.0
+    tt[TT_T] = T
+    tt[TT_TD] = Td
+    tt[TT_Y0] = leader_derivative(t, scen[S_LAMP], scen[S_LOM], scen[S_LPH], scen[S_LOFF], 0)
+    if shared[0] != 0:
+        F, Fd = _bound(t, agent[0, A_F0], agent[0, A_FINF], scen, flags)
+        tt[TT_F] = F
+        tt[TT_FD] = Fd
+    for j in range(n):
+        if shared[1 + j] != 0:
+            tt[NTT + j] = disturbance(t, dist[0, j])
+
+
+@njit(inline='always', **KERNEL_OPTIONS)
+def _rhs(t, tt, shared, Y, ys, dX, KS, upd, h_upd, out, ns, want_obs, gains, agent, scen,
+         flags, dist, indptr, indices, weights, pins, Q, alpha, dhat, wdot, W):
+    """Right-hand side at the state ``Y[ys]`` (N, S) with the time-only terms ``tt`` given
+    (see :func:`closed_loop_rhs`); slopes into ``dX``, observation channels (when
+    ``want_obs``) into ``out[ns]``.
+
+    Phase 1 reads every agent's y (neighbour sums, eq. 3); phase 2 then reads only the agent's
+    own row, so the RK4 stage update of that row can follow it at once (``upd``: -1 none;
+    0, 1, 2: ``KS = (0, KS, KS) + (1, 2, 2) dX`` and ``Y[1] = Y[0] + h_upd dX``; 3:
+    ``Y[0] += h_upd (KS + dX)``, the classical ``X + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` in that
+    order of operations).
+
+    Returns
+    -------
+    margin, agent : float, int
+        As :func:`closed_loop_rhs`; with ``upd >= 0`` and ``margin`` not > 0 phase 2 is
+        skipped (the integrator stops).
+    bad : int
+        First agent whose updated state (``upd`` 3) is not finite, else -1.
+    """
+    N = Y.shape[1]
+    S = Y.shape[2]
+    n = gains.shape[1]
+    ctrl = flags[F_CTRL]
+    obs_on = flags[F_OBS] != 0
+    aux_on = flags[F_AUX] != 0
+    aux_top = flags[F_AUXTOP]
+    obs_base = flags[F_OBSBASE]
+    placement = flags[F_THETA]
+    aform = flags[F_ADAPT]
+    shared_f = shared[0] != 0
+    T = tt[TT_T]
+    Td = tt[TT_TD]
+    y0 = tt[TT_Y0]
+    t_p = scen[S_TP]
+    ptg = scen[S_PTG]
+    iw = n
+    i_f = 2 * n - 1
+    ith = 3 * n - 1
+    iL = 4 * n - 1
+    iU = 5 * n - 1
+    iLt = 6 * n - 1
+    iUt = 6 * n
+    # phase 1, over agents: neighbour sums (eq. 3), bounds (6)-(8), barrier (7) and partials
+    for i in range(N):
+        y_i = Y[ys, i, 0]
+        acc = 0.0
+        deg = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            w = weights[k]
+            acc += w * (y_i - Y[ys, indices[k], 0])
+            deg += w
+        b_i = pins[i]
+        W[i, W_ZETA] = acc + b_i * (y_i - y0)  # eq. (3)
+        W[i, W_DELTA] = deg + b_i
+    for i in range(N):
+        zeta = W[i, W_ZETA]
+        if shared_f:
+            F = tt[TT_F]
+            Fd = tt[TT_FD]
+        else:
+            F, Fd = _bound(t, agent[i, A_F0], agent[i, A_FINF], scen, flags)
+        if aux_on:
+            L1 = Y[ys, i, iL]
+            U1 = Y[ys, i, iU]
+        else:
+            L1 = 0.0
+            U1 = 0.0
+        p_l = F + L1  # eq. (8)
+        p_u = F + U1
+        eta = T * zeta  # eq. (6)
+        W[i, W_MARGIN] = min(p_l + eta, p_u - eta)
+        W[i, W_L1] = L1
+        W[i, W_U1] = U1
+        W[i, W_F] = F
+        W[i, W_FD] = Fd
+        W[i, W_PL] = p_l
+        W[i, W_PU] = p_u
+        W[i, W_S] = barrier_transform(zeta, T, p_l, p_u)
+        psi, psi_l, psi_u, psi_t = barrier_partials(zeta, T, p_l, p_u)
+        W[i, W_PSI] = psi
+        W[i, W_PSIL] = psi_l
+        W[i, W_PSIU] = psi_u
+        W[i, W_PSIT] = psi_t
+    # distance to the barrier and the agent attaining it
+    best = np.inf
+    best_i = -1
+    if ctrl != 2:  # open loop: no barrier to respect
+        for i in range(N):
+            margin = W[i, W_MARGIN]
+            if margin != margin:  # NaN: report the first agent that produced it
+                if best == best:
+                    best = margin
+                    best_i = i
+            elif best == best and margin < best:
+                best = margin
+                best_i = i
+        if upd >= 0 and not (best > 0.0):  # RK4 stops here; solve_ivp wants every slope
+            return best, best_i, -1
+    bad = -1
+    # phase 2, per agent: the backstepping chain, auxiliary system, filters, plant, observer
+    for i in range(N):
+        y_i = Y[ys, i, 0]
+        zeta = W[i, W_ZETA]
+        delta = W[i, W_DELTA]
+        F = W[i, W_F]
+        Fd = W[i, W_FD]
+        p_l = W[i, W_PL]
+        p_u = W[i, W_PU]
+        s = W[i, W_S]
+        psi = W[i, W_PSI]
+        psi_l = W[i, W_PSIL]
+        psi_u = W[i, W_PSIU]
+        psi_t = W[i, W_PSIT]
+        margin = W[i, W_MARGIN] if ctrl != 2 else np.inf
+        eta = T * zeta
+        L1 = W[i, W_L1]
+        U1 = W[i, W_U1]
+        # coordinates (eq. 21), observer estimates (eq. 18), virtual controls (40, 56), v (71)
+        for j in range(n):
+            if j == 0:
+                Q[0] = s
+            else:
+                lj = Y[ys, i, iL + j] if aux_on else 0.0
+                uj = Y[ys, i, iU + j] if aux_on else 0.0
+                Q[j] = error_coordinate(Y[ys, i, j], Y[ys, i, iw + j - 1], lj, uj)
+            if obs_on:
+                z = Y[ys, i, 0] if (j == 0 and obs_base == 0) else Q[j]
+                dhat[j] = observer_estimate(gains[i, j, G_KD], z, Y[ys, i, i_f + j])
+            else:
+                dhat[j] = 0.0
+            th = Y[ys, i, ith + j]
+            if j == 0:
+                a = virtual_control_first(Q[0], th, gains[i, 0, G_R], psi, delta, dhat[0],
+                                          gains[i, 0, G_C], psi_l, psi_u, psi_t, Fd,
+                                          gains[i, 0, G_BL], gains[i, 0, G_BU],
+                                          L1, U1, Td, placement)
+            elif j < n - 1:
+                a = virtual_control(Q[j], th, gains[i, j, G_R], dhat[j], gains[i, j, G_C])
+            else:
+                a = control_law(Q[j], th, gains[i, j, G_R], dhat[j], gains[i, j, G_C])
+            if ctrl == 1:
+                a += predefined_time_term(Q[j], ptg, t_p)
+            alpha[j] = a
+        v = alpha[n - 1] if ctrl != 2 else 0.0  # ctrl 2: open loop (plant checks)
+        u_min = agent[i, A_UMIN]
+        u_max = agent[i, A_UMAX]
+        u = saturation(v, u_min, u_max)  # eq. (2)
+        if ctrl == 1:
+            u = actuator_fault(u, agent[i, A_RHO], agent[i, A_UBAR])
+        # auxiliary system, eq. (9)
+        if aux_on:
+            if aux_top == 0:
+                l_top, u_top = auxiliary_top(v, u)
+                dX[i, iLt] = 0.0
+                dX[i, iUt] = 0.0
+            else:
+                l_top = Y[ys, i, iLt]
+                u_top = Y[ys, i, iUt]
+                dlt, dut = auxiliary_top(v, u)
+                dX[i, iLt] = dlt
+                dX[i, iUt] = dut
+            for j in range(n):
+                l_next = Y[ys, i, iL + j + 1] if j < n - 1 else l_top
+                u_next = Y[ys, i, iU + j + 1] if j < n - 1 else u_top
+                dX[i, iL + j] = auxiliary_rate(Y[ys, i, iL + j], l_next, gains[i, j, G_BL])
+                dX[i, iU + j] = auxiliary_rate(Y[ys, i, iU + j], u_next, gains[i, j, G_BU])
+        else:
+            for j in range(n):
+                dX[i, iL + j] = 0.0
+                dX[i, iU + j] = 0.0
+            dX[i, iLt] = 0.0
+            dX[i, iUt] = 0.0
+        # DSC filters, eq. (22)
+        tau = agent[i, A_TAU]
+        beta = agent[i, A_BETA]
+        wdot[0] = 0.0
+        for j in range(1, n):
+            wd = dsc_filter_rate(alpha[j - 1], Y[ys, i, iw + j - 1], tau, beta)
+            wdot[j] = wd
+            dX[i, iw + j - 1] = wd
+        # adaptive laws (41), (57), (72)
+        for j in range(n):
+            dX[i, ith + j] = adaptive_rate(Q[j], Y[ys, i, ith + j], gains[i, j, G_GAMMA],
+                                           gains[i, j, G_SIGMA], gains[i, j, G_R], aform)
+        # plant, eq. (1), and observer rates, eqs. (19)-(20)
+        x1 = Y[ys, i, 0]
+        g_u = agent[i, A_GU]
+        for j in range(n):
+            xj = Y[ys, i, j]
+            k_sin = gains[i, j, G_KSIN]
+            k_lin = gains[i, j, G_KLIN]
+            k_cub = gains[i, j, G_KCUB]
+            if k_sin != 0.0 or k_lin != 0.0 or k_cub != 0.0:
+                h = nonlinearity(x1, xj, k_sin, k_lin, k_cub)
+            else:  # h_j = 0 (e.g. the pendulum's first level): skip the sin
+                h = 0.0
+            if shared[1 + j] != 0:
+                d = tt[NTT + j]
+            else:
+                d = disturbance(t, dist[i, j])
+            if j < n - 1:
+                drive = Y[ys, i, j + 1]
+                dX[i, j] = drive + h + d
+                d_true = h + d
+            else:
+                drive = u
+                dX[i, j] = g_u * u + h + d
+                d_true = h + d + (g_u - 1.0) * u
+            if obs_on:
+                if j == 0 and obs_base == 0:
+                    df = observer_rate(gains[i, j, G_KD], drive, dhat[j], 0.0, 0.0, 0.0)
+                else:
+                    df = observer_rate(gains[i, j, G_KD], drive, dhat[j], wdot[j],
+                                       dX[i, iL + j], dX[i, iU + j])
+            else:
+                df = 0.0
+            dX[i, i_f + j] = df
+            if want_obs:
+                out[ns, i, NSC + j] = xj
+                out[ns, i, NSC + n + j] = dhat[j]
+                out[ns, i, NSC + 2 * n + j] = d_true
+                out[ns, i, NSC + 3 * n + j] = Y[ys, i, iL + j]
+                out[ns, i, NSC + 4 * n + j] = Y[ys, i, iU + j]
+                out[ns, i, NSC + 5 * n + j] = Y[ys, i, ith + j]
+                out[ns, i, NSC + 6 * n + j] = Q[j]
+                out[ns, i, NSC + 7 * n + j] = alpha[j]
+        if want_obs:
+            out[ns, i, 0] = y_i
+            out[ns, i, 1] = y0
+            out[ns, i, 2] = zeta
+            out[ns, i, 3] = eta
+            out[ns, i, 4] = -p_l
+            out[ns, i, 5] = p_u
+            out[ns, i, 6] = v
+            out[ns, i, 7] = u
+            out[ns, i, 8] = 1.0 if (v > u_max or v < u_min) else 0.0
+            out[ns, i, 9] = F
+            out[ns, i, 10] = T
+            out[ns, i, 11] = s
+            out[ns, i, 12] = margin
+        # RK4 stage update of this agent's row (see the docstring)
+        if upd == 0:
+            for r in range(S):
+                k = dX[i, r]
+                KS[i, r] = k
+                Y[1, i, r] = Y[0, i, r] + h_upd * k
+        elif upd == 1 or upd == 2:
+            for r in range(S):
+                k = dX[i, r]
+                KS[i, r] = KS[i, r] + 2.0 * k
+                Y[1, i, r] = Y[0, i, r] + h_upd * k
+        elif upd == 3:
+            for r in range(S):
+                x = Y[0, i, r] + h_upd * (KS[i, r] + dX[i, r])
+                Y[0, i, r] = x
+                if bad < 0 and not math.isfinite(x):
+                    bad = i
+    return best, best_i, bad
+
+
+@njit(**KERNEL_OPTIONS)
 def closed_loop_rhs(t, X, dX, obs, want_obs, gains, agent, scen, flags, dist,
                     indptr, indices, weights, pins, scratch):
     """Right-hand side of the whole closed loop for one parameter set.
@@ -64,191 +454,20 @@ def closed_loop_rhs(t, X, dX, obs, want_obs, gains, agent, scen, flags, dist,
     agent : int
         Index of the agent attaining it.
     """
-    N = X.shape[0]
+    N, S = X.shape
     n = gains.shape[1]
-    ctrl = flags[F_CTRL]
-    obs_on = flags[F_OBS] != 0
-    aux_on = flags[F_AUX] != 0
-    aux_top = flags[F_AUXTOP]
-    obs_base = flags[F_OBSBASE]
-    placement = flags[F_THETA]
-    aform = flags[F_ADAPT]
-    fform = flags[F_FFORM]
-    # time-only work, once per call
-    if flags[F_SHIFT] != 0:
-        T, Td = shift_function(t, scen[S_TA])
-    else:
-        T, Td = 1.0, 0.0
-    y0 = leader_derivative(t, scen[S_LAMP], scen[S_LOM], scen[S_LPH], scen[S_LOFF], 0)
-    t_b = scen[S_TB]
-    t_p = scen[S_TP]
-    ptg = scen[S_PTG]
-    kappa = scen[S_KAPPA]
-    a_f = scen[S_AF]
-    iw = n
-    i_f = 2 * n - 1
-    ith = 3 * n - 1
-    iL = 4 * n - 1
-    iU = 5 * n - 1
-    iLt = 6 * n - 1
-    iUt = 6 * n
-    Q = scratch[0]
-    alpha = scratch[1]
-    dhat = scratch[2]
-    wdot = scratch[3]
-    best = np.inf
-    best_i = -1
-    for i in range(N):
-        g = gains[i]
-        p = agent[i]
-        y_i = X[i, 0]
-        acc = 0.0
-        deg = 0.0
-        for k in range(indptr[i], indptr[i + 1]):
-            w = weights[k]
-            acc += w * (y_i - X[indices[k], 0])
-            deg += w
-        b_i = pins[i]
-        zeta = acc + b_i * (y_i - y0)  # eq. (3)
-        delta = deg + b_i
-        if ctrl == 0:
-            F, Fd = performance_bound(t, p[A_F0], p[A_FINF], t_b, fform, a_f)
-        else:
-            F, Fd = prescribed_time_bound(t, p[A_F0], p[A_FINF], t_p, kappa)
-        if aux_on:
-            L1 = X[i, iL]
-            U1 = X[i, iU]
-        else:
-            L1 = 0.0
-            U1 = 0.0
-        p_l = F + L1  # eq. (8)
-        p_u = F + U1
-        eta = T * zeta  # eq. (6)
-        margin = min(p_l + eta, p_u - eta)
-        if ctrl == 2:  # open loop: no barrier to respect
-            margin = np.inf
-        if margin != margin:  # NaN: report the first agent that produced it
-            if best == best:
-                best = margin
-                best_i = i
-        elif best == best and margin < best:
-            best = margin
-            best_i = i
-        s = barrier_transform(zeta, T, p_l, p_u)
-        psi, psi_l, psi_u, psi_t = barrier_partials(zeta, T, p_l, p_u)
-        # coordinates (eq. 21), observer estimates (eq. 18), virtual controls (40, 56), v (71)
-        v = 0.0
-        for j in range(n):
-            if j == 0:
-                Q[0] = s
-            else:
-                lj = X[i, iL + j] if aux_on else 0.0
-                uj = X[i, iU + j] if aux_on else 0.0
-                Q[j] = error_coordinate(X[i, j], X[i, iw + j - 1], lj, uj)
-            if obs_on:
-                z = X[i, 0] if (j == 0 and obs_base == 0) else Q[j]
-                dhat[j] = observer_estimate(g[j, G_KD], z, X[i, i_f + j])
-            else:
-                dhat[j] = 0.0
-            th = X[i, ith + j]
-            if j == 0:
-                a = virtual_control_first(Q[0], th, g[0, G_R], psi, delta, dhat[0], g[0, G_C],
-                                          psi_l, psi_u, psi_t, Fd, g[0, G_BL], g[0, G_BU],
-                                          L1, U1, Td, placement)
-            elif j < n - 1:
-                a = virtual_control(Q[j], th, g[j, G_R], dhat[j], g[j, G_C])
-            else:
-                a = control_law(Q[j], th, g[j, G_R], dhat[j], g[j, G_C])
-            if ctrl == 1:
-                a += predefined_time_term(Q[j], ptg, t_p)
-            alpha[j] = a
-        v = alpha[n - 1] if ctrl != 2 else 0.0  # ctrl 2: open loop (plant checks)
-        u = saturation(v, p[A_UMIN], p[A_UMAX])  # eq. (2)
-        if ctrl == 1:
-            u = actuator_fault(u, p[A_RHO], p[A_UBAR])
-        # auxiliary system, eq. (9)
-        if aux_on:
-            if aux_top == 0:
-                l_top, u_top = auxiliary_top(v, u)
-                dX[i, iLt] = 0.0
-                dX[i, iUt] = 0.0
-            else:
-                l_top = X[i, iLt]
-                u_top = X[i, iUt]
-                dlt, dut = auxiliary_top(v, u)
-                dX[i, iLt] = dlt
-                dX[i, iUt] = dut
-            for j in range(n):
-                l_next = X[i, iL + j + 1] if j < n - 1 else l_top
-                u_next = X[i, iU + j + 1] if j < n - 1 else u_top
-                dX[i, iL + j] = auxiliary_rate(X[i, iL + j], l_next, g[j, G_BL])
-                dX[i, iU + j] = auxiliary_rate(X[i, iU + j], u_next, g[j, G_BU])
-        else:
-            for j in range(n):
-                dX[i, iL + j] = 0.0
-                dX[i, iU + j] = 0.0
-            dX[i, iLt] = 0.0
-            dX[i, iUt] = 0.0
-        # DSC filters, eq. (22)
-        wdot[0] = 0.0
-        for j in range(1, n):
-            wd = dsc_filter_rate(alpha[j - 1], X[i, iw + j - 1], p[A_TAU], p[A_BETA])
-            wdot[j] = wd
-            dX[i, iw + j - 1] = wd
-        # adaptive laws (41), (57), (72)
-        for j in range(n):
-            dX[i, ith + j] = adaptive_rate(Q[j], X[i, ith + j], g[j, G_GAMMA], g[j, G_SIGMA],
-                                           g[j, G_R], aform)
-        # plant, eq. (1), and observer rates, eqs. (19)-(20)
-        x1 = X[i, 0]
-        for j in range(n):
-            xj = X[i, j]
-            h = nonlinearity(x1, xj, g[j, G_KSIN], g[j, G_KLIN], g[j, G_KCUB])
-            d = disturbance(t, dist[i, j])
-            if j < n - 1:
-                drive = X[i, j + 1]
-                dX[i, j] = drive + h + d
-                d_true = h + d
-            else:
-                drive = u
-                dX[i, j] = p[A_GU] * u + h + d
-                d_true = h + d + (p[A_GU] - 1.0) * u
-            if obs_on:
-                if j == 0 and obs_base == 0:
-                    df = observer_rate(g[j, G_KD], drive, dhat[j], 0.0, 0.0, 0.0)
-                else:
-                    df = observer_rate(g[j, G_KD], drive, dhat[j], wdot[j],
-                                       dX[i, iL + j], dX[i, iU + j])
-            else:
-                df = 0.0
-            dX[i, i_f + j] = df
-            if want_obs:
-                obs[i, NSC + j] = xj
-                obs[i, NSC + n + j] = dhat[j]
-                obs[i, NSC + 2 * n + j] = d_true
-                obs[i, NSC + 3 * n + j] = X[i, iL + j]
-                obs[i, NSC + 4 * n + j] = X[i, iU + j]
-                obs[i, NSC + 5 * n + j] = X[i, ith + j]
-                obs[i, NSC + 6 * n + j] = Q[j]
-                obs[i, NSC + 7 * n + j] = alpha[j]
-        if want_obs:
-            obs[i, 0] = y_i
-            obs[i, 1] = y0
-            obs[i, 2] = zeta
-            obs[i, 3] = eta
-            obs[i, 4] = -p_l
-            obs[i, 5] = p_u
-            obs[i, 6] = v
-            obs[i, 7] = u
-            obs[i, 8] = 1.0 if (v > p[A_UMAX] or v < p[A_UMIN]) else 0.0
-            obs[i, 9] = F
-            obs[i, 10] = T
-            obs[i, 11] = s
-            obs[i, 12] = margin
-    return best, best_i
+    shared = np.empty(1 + n, dtype=np.int64)
+    shared_terms(agent, dist, shared)
+    tt = np.empty(NTT + n)
+    time_terms(t, agent, scen, flags, dist, shared, tt)
+    m, a, _ = _rhs(t, tt, shared, X.reshape((1, N, S)), 0, dX, dX, -1, 0.0,
+                   obs.reshape((1,) + obs.shape), 0, want_obs, gains, agent, scen, flags, dist,
+                   indptr, indices, weights, pins, scratch[0], scratch[1], scratch[2],
+                   scratch[3], np.empty((N, NW)))
+    return m, a
 
 
-@njit(cache=True)
+@njit(**KERNEL_OPTIONS)
 def initial_state(gains, agent, scen, flags, dist, indptr, indices, weights, pins, t0):
     """Initial state: x(0), theta(0) from the parameters, L = U = 0, each DSC filter started
     at its input (``w_{j,f}(0) = alpha_{j-1}(0)``, eq. 22) and each observer variable chosen
@@ -280,100 +499,87 @@ def initial_state(gains, agent, scen, flags, dist, indptr, indices, weights, pin
     return X
 
 
-@njit(cache=True)
-def _all_finite(X):
-    for v in X.ravel():
-        if not math.isfinite(v):
-            return False
-    return True
+@njit(**KERNEL_OPTIONS)
+def _stop(status, m, a, t):
+    """Record a barrier crossing (non-finite margin: divergence) at time t."""
+    status[ST_CODE] = 1.0 if math.isfinite(m) else 2.0
+    status[ST_TIME] = t
+    status[ST_AGENT] = a
 
 
-@njit(cache=True)
+@njit(**KERNEL_OPTIONS)
 def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
                   indptr, indices, weights, pins, out, status):
     """Fixed-step classical RK4 of one parameter set, sampling every ``stride`` steps into
     ``out`` (n_samples, N, C). Stops at a barrier crossing (any stage; status 1 ``singular``)
-    or a non-finite state (status 2 ``diverged``), keeping the samples before it."""
+    or a non-finite state (status 2 ``diverged``), keeping the samples before it.
+
+    The four stages share one inlined call of the right-hand side, which also does each
+    agent's stage update (:func:`_rhs`); samples are written straight into ``out`` at the first
+    stage of every ``stride``-th step."""
     N, S = X0.shape
     n = gains.shape[1]
-    X = X0.copy()
-    k1 = np.empty((N, S))
-    k2 = np.empty((N, S))
-    k3 = np.empty((N, S))
-    k4 = np.empty((N, S))
-    tmp = np.empty((N, S))
-    obs = np.empty((N, out.shape[2]))
-    scratch = np.zeros((4, n))
+    Y = np.empty((2, N, S))  # Y[0]: the state X, Y[1]: the stage state
+    Y[0] = X0
+    K = np.empty((N, S))
+    KS = np.empty((N, S))
+    Q = np.zeros(n)
+    alpha = np.zeros(n)
+    dhat = np.zeros(n)
+    wdot = np.zeros(n)
+    W = np.empty((N, NW))
+    shared = np.empty(1 + n, dtype=np.int64)
+    shared_terms(agent, dist, shared)
+    tt = np.empty(NTT + n)
     status[ST_CODE] = 0.0
     status[ST_TIME] = np.nan
     status[ST_AGENT] = -1.0
     ns = 0
     h2 = 0.5 * dt
+    c = dt / 6.0
+    stop = False
     for step in range(n_steps + 1):
         t = t0 + step * dt
         want = (step % stride) == 0
-        m, a = closed_loop_rhs(t, X, k1, obs, want, gains, agent, scen, flags, dist,
-                               indptr, indices, weights, pins, scratch)
-        if not (m > 0.0):
-            status[ST_CODE] = 1.0 if math.isfinite(m) else 2.0
-            status[ST_TIME] = t
-            status[ST_AGENT] = a
+        last = step == n_steps
+        for stage in range(4):
+            if stage == 0:
+                ts = t
+                h_upd = h2
+            elif stage == 1:
+                ts = t + h2
+            elif stage == 2:
+                h_upd = dt
+            else:
+                ts = t + dt
+                h_upd = c
+            if stage != 2:  # stages 2 and 3 share t + dt/2
+                time_terms(ts, agent, scen, flags, dist, shared, tt)
+            m, a, bad = _rhs(ts, tt, shared, Y, 0 if stage == 0 else 1, K, KS,
+                             -1 if last else stage, h_upd, out, ns, want and stage == 0,
+                             gains, agent, scen, flags, dist, indptr, indices, weights, pins,
+                             Q, alpha, dhat, wdot, W)
+            if not (m > 0.0):
+                _stop(status, m, a, ts)
+                stop = True
+                break
+            if stage == 0:
+                if want:
+                    ns += 1
+                if last:
+                    stop = True
+                    break
+        if stop:
             break
-        if want:
-            out[ns] = obs
-            ns += 1
-        if step == n_steps:
-            break
-        for q in range(N):
-            for r in range(S):
-                tmp[q, r] = X[q, r] + h2 * k1[q, r]
-        m, a = closed_loop_rhs(t + h2, tmp, k2, obs, False, gains, agent, scen, flags, dist,
-                               indptr, indices, weights, pins, scratch)
-        if not (m > 0.0):
-            status[ST_CODE] = 1.0 if math.isfinite(m) else 2.0
-            status[ST_TIME] = t + h2
-            status[ST_AGENT] = a
-            break
-        for q in range(N):
-            for r in range(S):
-                tmp[q, r] = X[q, r] + h2 * k2[q, r]
-        m, a = closed_loop_rhs(t + h2, tmp, k3, obs, False, gains, agent, scen, flags, dist,
-                               indptr, indices, weights, pins, scratch)
-        if not (m > 0.0):
-            status[ST_CODE] = 1.0 if math.isfinite(m) else 2.0
-            status[ST_TIME] = t + h2
-            status[ST_AGENT] = a
-            break
-        for q in range(N):
-            for r in range(S):
-                tmp[q, r] = X[q, r] + dt * k3[q, r]
-        m, a = closed_loop_rhs(t + dt, tmp, k4, obs, False, gains, agent, scen, flags, dist,
-                               indptr, indices, weights, pins, scratch)
-        if not (m > 0.0):
-            status[ST_CODE] = 1.0 if math.isfinite(m) else 2.0
-            status[ST_TIME] = t + dt
-            status[ST_AGENT] = a
-            break
-        c = dt / 6.0
-        for q in range(N):
-            for r in range(S):
-                X[q, r] += c * (k1[q, r] + 2.0 * k2[q, r] + 2.0 * k3[q, r] + k4[q, r])
-        if not _all_finite(X):
+        if bad >= 0:
             status[ST_CODE] = 2.0
             status[ST_TIME] = t + dt
-            for q in range(N):
-                bad = False
-                for r in range(S):
-                    if not math.isfinite(X[q, r]):
-                        bad = True
-                if bad:
-                    status[ST_AGENT] = q
-                    break
+            status[ST_AGENT] = bad
             break
     status[ST_NSAMP] = ns
 
 
-@njit(cache=True, parallel=True)
+@njit(parallel=True, **KERNEL_OPTIONS)
 def rk4_batch(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
               indptr, indices, weights, pins, out, status):
     """Batched RK4: parameter set b uses ``gains[b]``, ``agent[b]``, ... and writes
@@ -386,7 +592,7 @@ def rk4_batch(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
                       dist[b], indptr[b], indices[b], weights[b], pins[b], out[b], status[b])
 
 
-@njit(cache=True)
+@njit(**KERNEL_OPTIONS)
 def rk4_batch_serial(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
                      indptr, indices, weights, pins, out, status):
     """Same as :func:`rk4_batch` on one thread (reference for the parallel speed-up)."""
@@ -398,7 +604,7 @@ def rk4_batch_serial(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
                       dist[b], indptr[b], indices[b], weights[b], pins[b], out[b], status[b])
 
 
-@njit(cache=True)
+@njit(**KERNEL_OPTIONS)
 def rhs_flat(t, y, N, gains, agent, scen, flags, dist, indptr, indices, weights, pins):
     """Flat-vector wrapper of :func:`closed_loop_rhs` for ``solve_ivp``; returns (dy, margin)."""
     n = gains.shape[1]
@@ -412,7 +618,7 @@ def rhs_flat(t, y, N, gains, agent, scen, flags, dist, indptr, indices, weights,
     return dX.ravel(), m
 
 
-@njit(cache=True)
+@njit(**KERNEL_OPTIONS)
 def observe_flat(t, y, N, gains, agent, scen, flags, dist, indptr, indices, weights, pins):
     """Observation channels (N, C) at one state, through the same right-hand side."""
     n = gains.shape[1]
