@@ -333,7 +333,15 @@ else:
 bench_path = Path(BENCH)
 if bench_path.is_file():
     bench = pd.read_parquet(bench_path)
-    display(HTML(bench.map(fmt).to_html(index=False, classes="bench")))
+    cols = [c for c in ("case", "parameter", "setting", "value", "unit", "reference",
+                        "reference_value", "ratio") if c in bench.columns]
+    if {"case", "parameter"} <= set(bench.columns):
+        top = bench[(bench["case"] == "paper_run")
+                    | ((bench["case"] == "batch") & (bench["parameter"] == "throughput"))]
+    else:
+        top = bench
+    display(HTML(top[cols].map(fmt).to_html(index=False, classes="bench")))
+    display(HTML(details("every benchmark row", bench.map(fmt).to_html(index=False))))
     try:
         from stppc.bench import scaling_figure
     except ImportError:

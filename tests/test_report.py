@@ -1,18 +1,14 @@
 """The report stage: from a short run to one self-contained HTML file with the eight figures
-(each beside the paper's words), the seven-row claim scorecard and the provenance."""
+(each beside the paper's words), the seven-row claim scorecard (as in claims.parquet) and
+the provenance."""
 
 import re
 from html.parser import HTMLParser
 
-import pandas as pd
 import pytest
 
-from stppc import io, stages
-from tests.conftest import compose_plain
-
-VERDICTS = ["reproduced", "reproduced", "reproduced under assumption", "reproduced",
-            "not reproduced", "reproduced", "reproduced"]
-
+from pipelines import reproduce
+from stppc import io
 
 class Page(HTMLParser):
     """The parts of the report the test checks: paper figures (id, image sources, text,
@@ -62,63 +58,19 @@ class Page(HTMLParser):
             self._cell["text"] += data
 
 
-def short_results(root, t_end=8.0):
-    """Results of a short run: the simulate stage (STPPC) and, laid out as the compare stage's
-    tables (docs/ARCHITECTURE.md), STPPC and the baseline on the same scenario. The claims
-    table is made up here: the report must show whatever it holds."""
-    runs, sim_rec = {}, None
-    for ctrl in ("stppc", "ptftc"):
-        cfg = compose_plain([f"controller={ctrl}", f"solver.t_end={t_end}"])
-        out = root / ("simulate" if ctrl == "stppc" else f"tmp_{ctrl}")
-        rec = stages.simulate_stage(cfg, out)
-        sim_rec = sim_rec or rec
-        runs[ctrl] = (rec, io.read_parquet(out / "trajectories.parquet"))
-    traj = pd.concat([t.assign(run=c, controller=c, variant="default") for c, (_, t) in
-                      runs.items()], ignore_index=True)
-    traj = traj[["run", "controller", "variant"] + [c for c in traj.columns
-                                                   if c not in ("run", "controller", "variant")]]
-    cmp_dir = root / "compare"
-    io.write_parquet(traj, cmp_dir / "trajectories.parquet")
-    base = runs["ptftc"][0]
-    metrics = pd.DataFrame([
-        {"run": c, "controller": c, "variant": "default", "agent": 0,
-         "metric": "singularity_time", "unit": "s",
-         "value": r["event_time"] if r["status"] == "singular" else float("nan")}
-        for c, (r, _) in runs.items()])
-    io.write_parquet(metrics, cmp_dir / "metrics.parquet")
-    claims = pd.DataFrame({
-        "claim_id": [f"C{k}" for k in range(1, 8)],
-        "claim": [f"claim {k} of Section 4" for k in range(1, 8)],
-        "verdict": VERDICTS, "measured": [f"m{k}" for k in range(1, 8)],
-        "threshold": [f"thr{k}" for k in range(1, 8)], "assumptions": ["A6"] * 7,
-        "evidence": ["Figures 3-5", "Figure 3", "Figures 3-5", "Figure 6", "Figure 7",
-                     "Figure 8", "Figures 2-8"], "note": [""] * 7,
-        "measured_value": [float(k) for k in range(1, 8)], "threshold_value": [1.0] * 7})
-    io.write_parquet(claims, cmp_dir / "claims.parquet")
-    io.write_json({"stage": "compare", "status": "ok", "config": base["config"],
-                   "runs": {c: {"controller": c, "status": r["status"],
-                                "event_time": r["event_time"], "event_agent": r["event_agent"]}
-                            for c, (r, _) in runs.items()}}, cmp_dir / "run.json")
-    return sim_rec, claims, base
-
-
 @pytest.mark.slow
 def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
-    from pipelines.figures import figures_stage
-    from pipelines.report import report_stage
-
+    """simulate, compare (STPPC, baseline and the ledger's variants), figures and report of
+    an 8 s run (the baseline meets its barrier at about 6.9 s), through the driver."""
     res, build = tmp_path / "results", tmp_path / "build"
-    sim_rec, claims, base = short_results(res)
-    assert base["status"] == "singular"  # the baseline meets the barrier before t = 8 s
-    figs = figures_stage({"results": str(res), "out_dir": str(build / "figures"), "dpi": 150,
-                          "formats": ["png"]})
-    assert figs["missing"] == {"extra_ablation": figs["missing"]["extra_ablation"]}
-    cfg = {"results": str(res), "figures": str(build / "figures"),
-           "notebook": "reports/report.py", "reconstruction": "reports/reconstruction.md",
-           "bench": str(tmp_path / "no_bench.parquet"), "out": str(build / "report.html"),
-           "timeout": 300}
-    rec = report_stage(cfg)
-    assert not rec["reused"]
+    ctx = reproduce.Context(res, build, ["solver.t_end=8.0"], stage_overrides={
+        "figures": ["formats=[png]", "dpi=150"],
+        "report": [f"bench={tmp_path / 'no_bench.parquet'}"]})
+    out = reproduce.reproduce(ctx, only=["simulate", "compare", "figures", "report"])
+    assert {s: o.state for s, o in out.items()} == dict.fromkeys(out, "computed")
+    claims = io.read_parquet(res / "compare/claims.parquet")
+    base = io.read_json(res / "compare/run.json")
+    assert base["baseline_status"] == "singular"
     page = (build / "report.html").read_text()
 
     doc = Page()
@@ -132,13 +84,11 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
 
     assert len(doc.scorecard) == 7
     assert [r["verdict"] for r in doc.scorecard] == list(claims["verdict"])
-    assert [r["cells"][0] for r in doc.scorecard] == list(claims["claim_id"])
+    assert [r["cells"][0] for r in doc.scorecard] == [str(c) for c in claims["claim_id"]]
 
     assert not re.search(r'<script[^>]+src="http', page)  # opens offline
     assert not re.search(r'<(img|link)[^>]+(src|href)="(?!data:)[^"#]', page)
     assert "Assumptions register" in page and "A6" in page
-    assert sim_rec["config_hash"][:16] in page  # provenance
-    assert f"{base['event_time']:.3f}" in page  # baseline singularity time from metrics
-
-    again = report_stage(cfg)
-    assert again["reused"]
+    sim = io.read_json(res / "simulate/run.json")
+    assert sim["config_hash"][:16] in page  # provenance
+    assert f"{base['singularity_time']:.3f}" in page  # the baseline's singularity time

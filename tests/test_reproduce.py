@@ -7,10 +7,11 @@ import time
 import pytest
 
 from pipelines import reproduce
+from stppc import tracking
 
 SHORT = ["solver.t_end=1.0"]
 FAST = {"figures": ["formats=[png]", "dpi=150"]}
-STAGES = ["simulate", "figures", "report"]
+STAGES = ["simulate", "compare", "figures", "report"]
 
 
 def snapshot(root):
@@ -25,7 +26,10 @@ def states(outcomes):
 
 
 @pytest.mark.slow
-def test_reuse_and_selective_recompute(tmp_path):
+def test_reuse_and_selective_recompute(tmp_path, monkeypatch):
+    # the code version is held fixed: this test is about the keys of the stages, and an edit
+    # elsewhere in the tree while it runs must not count as a change
+    monkeypatch.setattr(tracking, "code_fingerprint", lambda: "fixed-for-test")
     ctx = reproduce.Context(tmp_path / "results", tmp_path / "build", SHORT,
                             stage_overrides=FAST)
     assert states(reproduce.reproduce(ctx, only=STAGES)) == dict.fromkeys(STAGES, "computed")
@@ -40,12 +44,14 @@ def test_reuse_and_selective_recompute(tmp_path):
 
     ctx.stage_overrides = {"figures": ["formats=[png]", "dpi=160"]}  # a figures parameter
     assert states(reproduce.reproduce(ctx, only=STAGES)) == {
-        "simulate": "reused", "figures": "computed", "report": "computed"}
+        "simulate": "reused", "compare": "reused", "figures": "computed", "report": "computed"}
     sim = {k: v for k, v in snapshot(tmp_path).items() if k.startswith("results/")}
     assert sim == {k: v for k, v in before.items() if k.startswith("results/")}
 
-    ctx.overrides = [*SHORT, "saturation.u_max=25"]  # a simulation parameter
-    assert states(reproduce.reproduce(ctx, only=STAGES)) == dict.fromkeys(STAGES, "computed")
+    ctx.stage_overrides["compare"] = ["baseline.T_p=2.5"]  # a baseline-only parameter
+    assert states(reproduce.reproduce(ctx, only=STAGES)) == {
+        "simulate": "reused", "compare": "computed", "figures": "computed",
+        "report": "computed"}
 
 
 def test_bad_override_exits_2_and_writes_nothing(tmp_path, capsys):
