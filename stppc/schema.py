@@ -60,7 +60,7 @@ class SaturationConfig:
     """Asymmetric limits of eq. (2); a scalar or one value per agent."""
 
     u_min: Any = -20.0
-    u_max: Any = 20.0
+    u_max: Any = 17.5
 
 
 @dataclass

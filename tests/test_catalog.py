@@ -47,7 +47,8 @@ def test_column_of_mixed_kinds_is_stored_as_json_text(cfg, tmp_path):
     per_agent["saturation"]["u_max"] = [20.0, 25.0, 30.0]
     _record(tmp_path, "b", per_agent)
     df = catalog.build([tmp_path], tmp_path / "catalog.parquet")
-    assert sorted(df["cfg.saturation.u_max"]) == ["20.0", "[20.0, 25.0, 30.0]"]
+    default = str(float(cfg["saturation"]["u_max"]))
+    assert sorted(df["cfg.saturation.u_max"]) == sorted([default, "[20.0, 25.0, 30.0]"])
 
 
 def test_unreadable_record_is_reported_and_left_out(cfg, tmp_path, capsys):

@@ -87,7 +87,17 @@ def test_claim2_and_claim3_pass_when_the_numbers_do(comp, compare_cfg):
     assert "12 s: nearest episode 11.6-12.3 s (distance 0 s)" in led3.loc[3, "measured"]
     assert "FAIL" not in led3.loc[3, "measured"]
     assert led3.loc[3, "verdict"] != "not reproduced"
-    assert ledger(comp, compare_cfg).loc[3, "verdict"] == "not reproduced"  # as measured
+    # and fails when no episode lies within the tolerance of 12 s
+    far = comp.metrics
+    n_eps = int(far.query("run == 'stppc' and agent == 1 and metric.str.startswith('sat_start_')",
+                          engine="python").shape[0])
+    assert n_eps >= 2
+    for k in range(1, n_eps + 1):
+        far = with_value(far, "stppc", f"sat_start_{k}", 30.0 + k, agents=[1])
+        far = with_value(far, "stppc", f"sat_end_{k}", 30.5 + k, agents=[1])
+    led_far = ledger(comp, compare_cfg, far)
+    assert led_far.loc[3, "verdict"] == "not reproduced"
+    assert "FAIL" in led_far.loc[3, "measured"]
 
 
 def test_claim4_needs_a_singularity_inside_saturation(comp, compare_cfg):

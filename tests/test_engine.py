@@ -79,7 +79,10 @@ def test_aux_off_reaches_barrier(cfg):
     cfg["controller"]["aux"] = False
     r = run_rk4(build_problem(cfg))[0]
     assert r.status == "singular"
-    assert 5.0 < r.event_time < 9.0 and r.event_agent in (1, 2, 3)
+    assert cfg["controller"]["T_a"] < r.event_time < cfg["solver"]["t_end"]
+    assert r.event_agent in (1, 2, 3)
+    # it happens while the input is saturated: the last samples before it are saturated
+    assert r.channel("saturated")[-5:, r.event_agent - 1].all()
     assert r.t[-1] <= r.event_time
 
 
