@@ -54,6 +54,11 @@ check: $(STAMP)
 golden: $(STAMP)
 	$(PY) -m pipelines.check gate.mode=golden
 
+# claims across plausible values of the unknowns (conf/robustness.yaml); reduced size for a
+# quick look: make robustness ARGS="robustness.samples=64"
+robustness: $(STAMP)
+	$(PY) -m pipelines.robustness out_dir=results/paper/robustness $(ARGS)
+
 figures: $(STAMP)
 	$(PY) -m pipelines.figures
 

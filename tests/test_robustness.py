@@ -1,0 +1,302 @@
+"""Tests of stppc.robustness and the robustness stage: ranges and design, configs of a design
+point, statistics (intervals, first-order index, sensitivity), calibration errors, and small
+end-to-end sweeps."""
+
+import copy
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from stppc import io, metrics, tracking
+from stppc import robustness as rob
+from stppc.claims import Thresholds
+from stppc.errors import ConfigError
+from tests.stage_configs import compose_stage, run_module
+
+
+def compose_robustness(overrides=()) -> dict:
+    import pipelines.robustness  # noqa: F401  (registers robustness_schema)
+
+    return compose_stage("robustness", overrides)
+
+
+@pytest.fixture(scope="module")
+def rcfg():
+    return compose_robustness()
+
+
+@pytest.fixture(scope="module")
+def params(rcfg):
+    return rob.parameters(rcfg["robustness"]["parameters"])
+
+
+SMALL = ["robustness.samples=8", "robustness.calibration.top=5",
+         "robustness.calibration.maxiter=1", "robustness.check_samples=1", "solver.t_end=8.0"]
+
+
+# ----------------------------------------------------------------------------- ranges
+def test_every_range_has_a_register_id_and_a_reason(rcfg, params):
+    ids = {p.register for p in params}
+    assert {"A1", "A3", "A4", "A5", "A6", "A7", "A8", "A14", "A15"} <= ids
+    assert all(len(p.reason) >= 10 for p in params)
+    not_sampled = rcfg["robustness"]["not_sampled"]
+    for key in ("A9", "A10", "A11", "A12", "readings"):
+        assert len(not_sampled[key]) > 20
+
+
+def test_default_point_lies_inside_every_range(rcfg, params):
+    d = rob.default_values(rcfg, params)
+    for p in params:
+        assert d[p.name] is not None, p.name
+        assert 0.0 <= p.unit(d[p.name]) <= 1.0, (p.name, d[p.name])
+
+
+@pytest.mark.parametrize("entry, key", [
+    ({"kind": "normal", "register": "A1", "key": "plant.mass", "reason": "x", "low": 0,
+      "high": 1}, "kind"),
+    ({"kind": "uniform", "register": "A1", "key": "plant.mass", "reason": "x", "low": 2,
+      "high": 1}, "low"),
+    ({"kind": "loguniform", "register": "A1", "key": "plant.mass", "reason": "x", "low": 0,
+      "high": 1}, "low"),
+    ({"kind": "uniform", "register": "A1", "key": "plant.mass", "reason": "", "low": 0,
+      "high": 1}, "reason"),
+    ({"kind": "choice", "register": "A14", "key": "controller.beta", "reason": "x",
+      "choices": [1.0]}, "choices"),
+])
+def test_bad_range_names_the_key(entry, key):
+    with pytest.raises(ConfigError) as e:
+        rob.parameters({"bad": entry})
+    assert e.value.key == f"robustness.parameters.bad.{key}"
+
+
+def test_value_and_unit_are_inverse():
+    u = np.array([0.0, 0.1, 0.5, 0.9, 1.0])
+    lin = rob.Parameter("a", "A1", "plant.mass", "uniform", 0.5, 2.0)
+    log = rob.Parameter("b", "A3", "plant.friction", "loguniform", 0.5, 30.0)
+    for p in (lin, log):
+        back = [p.unit(p.value(x)) for x in u]
+        np.testing.assert_allclose(back, u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(log.value(0.5), math.sqrt(0.5 * 30.0), rtol=1e-12)
+    ch = rob.Parameter("c", "A14", "controller.beta", "choice", choices=[0.5, 1.0])
+    assert [ch.value(x) for x in (0.0, 0.49, 0.5, 1.0)] == [0.5, 0.5, 1.0, 1.0]
+    assert ch.unit(1.0) == 0.75 and math.isnan(lin.unit(3.0))
+
+
+def test_design_is_seeded_space_filling_and_a_power_of_two(params):
+    a = rob.design(params, 64, seed=3)
+    assert a.shape == (64, len(params))
+    assert np.all((a >= 0) & (a < 1))
+    np.testing.assert_array_equal(a, rob.design(params, 64, seed=3))
+    assert not np.allclose(a, rob.design(params, 64, seed=4))
+    # balance of a Sobol net: each half of each axis holds exactly half the points
+    np.testing.assert_array_equal((a < 0.5).sum(axis=0), 32)
+    with pytest.raises(ConfigError) as e:
+        rob.design(params, 100, seed=0)
+    assert e.value.key == "robustness.samples"
+
+
+# ----------------------------------------------------------------------------- configs
+def test_point_config_sets_keys_mirrors_shared_gains_and_scales_limits(rcfg, params):
+    cfg = copy.deepcopy(rcfg)
+    # a pendulum whose torque demand is J y0'' only: peak J A omega^2 = 0.375 J
+    cfg["plant"].update(gravity=0.0, friction=0.0)
+    vals = rob.unit_values(params, np.full(len(params), 0.5))
+    vals["friction"] = 0.0
+    pt = rob.make_point(cfg, params, 0, rob.SOBOL, vals, 0.01, point_mass=True)
+    m, l_ = vals["mass"], vals["length"]
+    assert pt.stppc["plant"]["inertia"] == pytest.approx(m * l_ ** 2, rel=1e-12)
+    peak = 0.375 * m * l_ ** 2
+    np.testing.assert_allclose(pt.stppc["saturation"]["u_max"], vals["u_max_ratio"] * peak,
+                               rtol=1e-5)
+    np.testing.assert_allclose(pt.stppc["saturation"]["u_min"], vals["u_min_ratio"] * peak,
+                               rtol=1e-5)
+    for run in (pt.stppc, pt.baseline):
+        assert run["controller"]["r"] == [vals["r1"], vals["r2"]]
+        assert run["controller"]["beta"] == vals["beta"]
+        assert run["solver"]["sample_dt"] == 0.01
+        assert run["disturbance"]["components"][1]["omega"] == vals["d2_omega"]
+    assert pt.stppc["controller"]["name"] == "stppc"
+    assert pt.baseline["controller"]["name"] == "ptftc"
+    assert pt.baseline["controller"]["T_p"] == vals["T_p"]
+    assert pt.stppc["controller"]["T_p"] == rcfg["controller"]["T_p"]  # baseline-only key
+    assert pt.baseline_unsat["saturation"]["u_max"] >= 1e8
+    topo = params[[p.name for p in params].index("topology")]
+    chosen = topo.choices[vals["topology"]]
+    assert pt.stppc["topology"]["pins"] == chosen["pins"]
+    assert pt.stppc["topology"]["edges"] == chosen["edges"]
+    # the stage config itself is untouched
+    assert rcfg["controller"]["r"] == [1.0, 1.0] and rcfg["plant"]["friction"] == 25.0
+
+
+def test_default_point_is_the_configured_scenario(rcfg, params):
+    pt = rob.make_point(rcfg, params, -1, rob.DEFAULT, None, 0.01, point_mass=True)
+    for k in ("plant", "topology", "saturation", "disturbance", "controller"):
+        assert pt.stppc[k] == rcfg[k]
+    assert pt.baseline["controller"] == rcfg["baseline"]
+
+
+# ----------------------------------------------------------------------------- statistics
+def test_wilson_and_clopper_pearson_intervals():
+    z = stats.norm.ppf(0.975)
+    for k, n in ((0, 512), (37, 64), (64, 64)):
+        p = k / n
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+        f, lo, hi = rob.proportion_ci(k, n, 0.95, "wilson")
+        assert f == p
+        np.testing.assert_allclose([lo, hi], [max(0, centre - half), min(1, centre + half)],
+                                   rtol=0, atol=1e-9)
+    _, lo, hi = rob.proportion_ci(0, 512, 0.95, "exact")
+    assert lo == 0.0
+    np.testing.assert_allclose(hi, 1 - 0.025 ** (1 / 512), rtol=1e-9)
+
+
+def test_first_order_index_of_decisive_irrelevant_and_constant_inputs():
+    rng = np.random.default_rng(0)
+    x, noise = rng.random(512), rng.random(512)
+    y = (x > 0.6).astype(float)
+    assert rob.first_order_index(x, y, bins=8) > 0.85
+    assert abs(rob.first_order_index(noise, y, bins=8)) < 0.03
+    assert math.isnan(rob.first_order_index(x, np.ones(512)))
+    cat = rng.integers(0, 3, 512)
+    assert rob.first_order_index(cat, (cat == 1).astype(float), categorical=True) > 0.99
+
+
+def _synthetic_samples(params, n=256, seed=1):
+    u = rob.design(params, n, seed)
+    rows = []
+    for i, row in enumerate(u):
+        vals = rob.unit_values(params, row)
+        base = {p.name: (p.label(vals[p.name]) if p.categorical else vals[p.name])
+                for p in params}
+        for ctrl in rob.CONTROLLERS:
+            r = {"sample": i, "design": rob.SOBOL, "controller": ctrl, "status": "ok", **base}
+            for k in rob.CLAIM_IDS:
+                r[f"claim{k}"] = None if (k == 4 and ctrl == "stppc") else True
+                r[f"claim{k}_value"] = 0.0
+            # claim 3 of STPPC: decided by friction; its measured value grows with the mass
+            r["claim3"] = bool(vals["friction"] > 5.0) if ctrl == "stppc" else False
+            r["claim3_value"] = vals["mass"] + 0.01 * vals["length"]
+            # claim 4: decided by the baseline's T_p jointly with the upper limit
+            r["claim4"] = (bool((vals["T_p"] > 3.0) == (vals["u_max_ratio"] > 0.9))
+                           if ctrl == "ptftc" else None)
+            rows.append(r)
+    return rob._frame(rows), u
+
+
+def test_sensitivity_finds_the_deciding_parameter_and_the_pair(params):
+    samples, _ = _synthetic_samples(params)
+    sens = rob.sensitivity(samples, params, bins=8, min_index=0.05)
+    dec = rob.deciders(sens).set_index(["claim", "controller"])
+    assert dec.loc[(3, "stppc"), "decides"] == "friction"
+    assert dec.loc[(3, "stppc"), "first_order"] > 0.8
+    assert dec.loc[(3, "stppc"), "moves_value"] == "mass"
+    assert dec.loc[(4, "ptftc"), "top_pair"] == "u_max_ratio*T_p"
+    assert dec.loc[(4, "ptftc"), "top_pair_index"] > 0.6
+    # an interaction without main effects decides nothing on its own
+    assert pd.isna(dec.loc[(4, "ptftc"), "decides"])
+    assert pd.isna(dec.loc[(1, "stppc"), "decides"])  # always holds: nothing to decide
+    main = sens[sens["kind"] == "main"]
+    # baseline-only parameters cannot change STPPC's runs
+    assert main[(main["controller"] == "stppc") & (main["parameter"] == "T_p")][
+        "first_order"].isna().all()
+    fr = rob.fractions(samples)
+    row = fr[(fr["claim"] == 3) & (fr["controller"] == "stppc")].iloc[0]
+    assert row["n"] == 256 and row["ci_low"] <= row["fraction"] <= row["ci_high"]
+    assert set(fr[fr["claim"] == 4]["controller"]) == {"ptftc"}
+
+
+def test_sensitivity_figure_has_two_panels_per_controller(params):
+    samples, _ = _synthetic_samples(params, n=64)
+    fig = rob.sensitivity_figure(rob.sensitivity(samples, params))
+    panels = [ax for ax in fig.axes if ax.get_title()]
+    assert len(panels) == 4
+    assert "claim 3" in " ".join(t.get_text() for t in panels[0].get_yticklabels())
+
+
+# ----------------------------------------------------------------------------- calibration
+def _view(rows):
+    df = pd.DataFrame([("r", "stppc", "v", a, m, v, "") for a, m, v in rows],
+                      columns=metrics.COLUMNS)
+    return metrics.View(df, "r")
+
+
+def test_match_errors_count_only_visible_episodes():
+    f_inf = 0.05
+    rows = [(0, "status_code", 0.0)]
+    for a, enter, zb in ((1, 0.3, 0.1), (2, 0.7, 0.02)):
+        rows += [(a, "t_enter_bounds", enter), (a, "abs_zeta_at_T_b", zb)]
+    # episodes of follower 1: visible at 7.2 s and 13 s, a blip at 11.9 s (no fluctuation)
+    for k, (start, rise, widen) in enumerate(((7.2, 0.2, 1.0), (11.9, 0.01, 1.0),
+                                              (13.0, 0.3, 2.0)), 1):
+        rows += [(1, f"sat_start_{k}", start), (1, f"sat_end_{k}", start + 0.5),
+                 (1, f"sat_zeta_start_{k}", 0.1), (1, f"sat_zeta_peak_{k}", 0.1 + rise),
+                 (1, f"sat_widening_{k}", widen)]
+    ctl = {"T_a": 0.56, "F_inf": f_inf}
+    cal = rob.CalibrationSettings()
+    e = rob.match_errors(_view(rows), ctl, Thresholds(), cal)
+    np.testing.assert_allclose([e["err_sat_7"], e["err_sat_12"], e["err_entry"], e["err_conv"]],
+                               [0.2, 1.0, 0.14, 1.0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e["objective"], 0.04 + 1.0 + (0.14 / 0.56) ** 2 + 1.0,
+                               rtol=1e-12)
+    failed = rob.match_errors(_view(rows[1:] + [(0, "status_code", 1.0)]), ctl, Thresholds(),
+                              cal)
+    np.testing.assert_allclose(failed["objective"] - e["objective"], cal.failure_penalty,
+                               rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- end to end
+def test_default_verdicts_same_at_fine_and_coarse_output(rcfg, params):
+    s = rob.settings_of(rcfg)
+    s.check_samples = 0
+    check = rob.sampling_check(rcfg, params, rob.design(params, 2, s.seed), s,
+                               rob.thresholds_of(rcfg), s.calibration)
+    assert check["sample_dts"] == [0.001, 0.01]
+    assert check["default_same"], check["default_verdicts"]
+    assert check["verdicts_compared"] == 13  # 6 claims of each controller + claim 4
+
+
+@pytest.mark.slow
+def test_stage_writes_tables_and_reuses_a_finished_run(tmp_path):
+    cfg = compose_robustness(SMALL)
+    rec = rob.robustness_stage(cfg, tmp_path)
+    assert rec["status"] == "ok" and rec["n_samples"] == 8
+    files = {p.name for p in tmp_path.iterdir()}
+    assert set(rob.FILES) | {tracking.RECORD_NAME} <= files
+    fr = io.read_parquet(tmp_path / "robustness.parquet")
+    assert list(fr.columns[:7]) == ["claim", "controller", "n", "holds", "fraction", "ci_low",
+                                    "ci_high"]
+    assert len(fr) == 13 and (fr["n"] == 8).all()
+    assert ((fr["ci_low"] <= fr["fraction"]) & (fr["fraction"] <= fr["ci_high"])).all()
+    samples = io.read_parquet(tmp_path / "samples.parquet")
+    assert len(samples) == 2 * (8 + 2)
+    assert set(samples["design"]) == {rob.SOBOL, rob.DEFAULT, rob.CALIBRATED}
+    assert samples["status"].isin(["ok", "singular", "diverged"]).all()
+    # the holds counts are those of the samples
+    st = samples[(samples["design"] == rob.SOBOL) & (samples["controller"] == "stppc")]
+    assert fr.set_index(["claim", "controller"]).loc[(1, "stppc"), "holds"] == st["claim1"].sum()
+    cal = io.read_parquet(tmp_path / "calibration.parquet")
+    par = cal[cal["kind"] == "parameter"].set_index("name")
+    assert pd.isna(par.loc["T_p", "calibrated"])  # baseline only
+    mass = float(par.loc["mass", "calibrated"])
+    assert 0.5 <= mass <= 2.0
+    assert set(cal["kind"]) == {"parameter", "target", "claim"}
+    sens = io.read_parquet(tmp_path / "sensitivity.parquet")
+    assert set(sens["kind"]) == {"main", "pair"}
+    again = rob.robustness_stage(cfg, tmp_path)
+    assert again.get("reused") is True
+    assert again["config_hash"] == rec["config_hash"]
+
+
+@pytest.mark.slow
+def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path):
+    out = tmp_path / "rob"
+    r = run_module("pipelines.robustness", "robustness.samples=100", f"out_dir={out}",
+                   timeout=300)
+    assert r.returncode == 2
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and "robustness.samples" in lines[0] and "100" in lines[0]
+    assert not out.exists() or not any(out.iterdir())
