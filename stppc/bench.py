@@ -10,8 +10,9 @@ reference measured in the same process:
   channels) and the ``parallel=True`` kernel on a batch of one.
 * ``batch``: runs per minute of batches of 1, 16, 256, 4096 paper runs (parameters varied,
   output decimated) on one and on two numba threads, against the single serial run.
-* ``scale_N``: cost per agent-step for N = 3 ... 30,000 on ``ring_with_chords``, against N = 30.
-* ``scale_n``: cost per agent-step for chains of order n = 2 ... 8, against n = 2.
+* ``scale_N``: cost per agent-step (CPU time of a serial run, one step = four right-hand-side
+  evaluations) for N = 3 ... 30,000 on ``ring_with_chords``, against N = 30.
+* ``scale_n``: the same for chains of order n = 2 ... 8, against n = 2.
 * ``limit``: floating-point operations and library calls per right-hand-side evaluation and
   agent (counted by running the kernel's own Python source on counting floats), this CPU's
   scalar and vector throughput for those operations, and the engine's time as a multiple of the
@@ -43,7 +44,7 @@ from numba import njit
 from numba.core.registry import CPUDispatcher
 
 from . import engine
-from .layout import A_UMAX, G_C, n_states
+from .layout import A_UMAX, G_C, NST, n_channels, n_states
 from .scenario import Problem, build_problem
 from .simulate import run_rk4
 
@@ -121,14 +122,15 @@ class PeakMemory:
         return False
 
 
-def _timed(fn, repeats):
-    """Wall times of ``repeats`` calls of ``fn`` (s), after one warm-up call."""
+def _timed(fn, repeats, clock=time.perf_counter):
+    """Times of ``repeats`` calls of ``fn`` (s; wall clock unless ``clock`` is another, e.g.
+    :func:`time.thread_time` for this thread's CPU time), after one warm-up call."""
     fn()
     out = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        out.append(time.perf_counter() - t)
+        out.append(clock() - t)
     return np.array(out)
 
 
@@ -208,6 +210,19 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     p = build_problem(c)
     rows = []
     t_rk4 = np.median(_timed(lambda: run_rk4(p, parallel=False), sizes.repeats))
+    cpu_rk4 = np.median(_timed(lambda: run_rk4(p, parallel=False), sizes.repeats,
+                               clock=time.thread_time))
+    # the compiled kernel alone, into an output array already in memory (no allocation)
+    n_steps = _steps(p)
+    out = np.zeros((n_steps + 1, p.n_agents, n_channels(p.order)))
+    status = np.zeros((1, NST))
+
+    def kernel():
+        engine.rk4_batch_serial(0.0, p.dt, n_steps, 1, p.gains, p.agent, p.scen, p.flags,
+                                p.dist, p.indptr, p.indices, p.weights, p.pins, out[None],
+                                status)
+
+    t_kernel = np.median(_timed(kernel, sizes.repeats, clock=time.thread_time))
     with PeakMemory() as mem:
         res = run_rk4(p, parallel=False)[0]
     args = p.args(0)
@@ -232,6 +247,12 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     rows += [
         _row("paper_run", "time_per_run", t_rk4, "s", "RK4 dt=1e-3, 20 s, serial", ref, t_lsoda,
              t_lsoda / t_rk4, N=N, n=p.order, B=1, threads=1),
+        _row("paper_run", "time_per_run_cpu", cpu_rk4, "s",
+             "CPU time of the same run (thread_time): unaffected by other processes' load",
+             "wall time", t_rk4, cpu_rk4 / t_rk4, N=N, n=p.order, B=1, threads=1),
+        _row("paper_run", "kernel_time_per_run_cpu", t_kernel, "s",
+             "rk4_batch_serial alone into a resident output array (CPU time)", "run_rk4 CPU time",
+             cpu_rk4, t_kernel / cpu_rk4, N=N, n=p.order, B=1, threads=1),
         _row("paper_run", "lsoda_time", t_lsoda, "s", f"{sol.nfev} RHS calls", N=N, n=p.order),
         _row("paper_run", "lsoda_full_path_time", t_full, "s",
              "run_solve_ivp: barrier event + output channels", "RK4 run", t_rk4, t_full / t_rk4,
@@ -263,9 +284,9 @@ def bench_batch(ctx: dict, sizes: Sizes) -> list:
             for B in sizes.batches:
                 bp = batch_problem(p, B, sizes.batch_sample_dt)
                 with PeakMemory() as mem:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     res = run_rk4(bp, parallel=True)
-                    wall = time.perf_counter() - t0
+                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 rate = 60.0 * B / wall
                 n_ok = sum(r.status == "ok" for r in res)
                 setting = f"B={B} threads={threads} sample_dt={sizes.batch_sample_dt}"
@@ -273,6 +294,9 @@ def bench_batch(ctx: dict, sizes: Sizes) -> list:
                     _row("batch", "throughput", rate, "runs/min", setting,
                          "single serial run", single_rate, rate / single_rate, B=B,
                          threads=threads, N=p.n_agents, n=p.order),
+                    _row("batch", "cpu_share", cpu / (wall * threads), "", setting
+                         + ": process CPU time / (wall time x threads); < 1: cores shared",
+                         B=B, threads=threads),
                     _row("batch", "runs_ok", n_ok, "runs", setting, B=B, threads=threads),
                     _row("batch", "peak_rss", mem.mib, "MiB", setting, B=B, threads=threads),
                 ]
@@ -283,16 +307,17 @@ def bench_batch(ctx: dict, sizes: Sizes) -> list:
 
 
 def _cost_per_agent_step(p: Problem, budget_s: float):
-    """Seconds per agent-step of a serial run (min over repeats within ``budget_s``), status,
-    peak memory."""
+    """CPU seconds (this thread, user + system) per agent-step of a serial run, the minimum
+    over repeats within ``budget_s`` (CPU time, so that other processes' load on the shared
+    cores does not count); status; peak memory."""
     run_rk4(p, parallel=False)  # warm-up at this size (allocation, caches)
     times = []
     with PeakMemory() as mem:
         spent = 0.0
         while True:
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             res = run_rk4(p, parallel=False)[0]
-            dt = time.perf_counter() - t0
+            dt = time.thread_time() - t0
             times.append(dt)
             spent += dt
             if spent >= budget_s or len(times) >= 50:
@@ -423,9 +448,9 @@ def count_operations(p: Problem, t: float = 1.0, b: int = 0) -> dict:
     Counted.tally = Counter()
     work = [cv(np.zeros(n)) for _ in range(4)]
     dX = cv(np.zeros_like(X))
-    rhs(Counted(t), tt, shared, cv(X[None]), 0, dX, dX, -1, 0.0, cv(np.zeros((1, 1, 1))), 0,
-        False, cv(gains), cv(agent), cv(scen), flags, cv(dist), indptr, indices, cv(weights),
-        cv(pins), *work, cv(np.zeros((N, engine.NW))))
+    rhs(Counted(t), tt, shared, cv(X[None]), 0, cv(X[None, :, 0].copy()), 0, dX, dX, -1, 0.0,
+        cv(np.zeros((1, 1, 1))), 0, False, cv(gains), cv(agent), cv(scen), flags, cv(dist),
+        indptr, indices, cv(weights), cv(pins), *work)
     per_agent = {k: v / N for k, v in Counted.tally.items()}
     keys = ("add", "mul", "div", "pow", "sin", "exp")
     return {"per_agent": {k: per_agent.get(k, 0.0) for k in keys},
@@ -626,6 +651,10 @@ def scaling_figure(df: pd.DataFrame):
     ax_n, ax_o, ax_b = fig.subplots(1, 3)
     sel = df[(df["case"] == "scale_N") & (df["parameter"] == "cost_per_agent_step")]
     ax_n.plot(sel["N"], sel["value"], "o-")
+    ref = sel.loc[sel["N"] == 30, "value"]
+    if len(ref):
+        ax_n.axhline(1.5 * ref.iloc[0], ls=":", color="grey", label="1.5 x N=30 (target)")
+        ax_n.legend(frameon=False)
     ax_n.set(xscale="log", xlabel="agents N", ylabel="ns per agent-step",
              title="cost per agent-step vs N (n = 2)")
     ax_n.set_ylim(bottom=0)
@@ -640,6 +669,7 @@ def scaling_figure(df: pd.DataFrame):
     sel = df[(df["case"] == "batch") & (df["parameter"] == "throughput")]
     for threads, g in sel.groupby("threads"):
         ax_b.plot(g["B"], g["value"], "o-", label=f"{int(threads)} thread(s)")
+    ax_b.plot([256, 4096], [3000, 10000], "k_", ms=14, mew=2, label="targets (B=256, 4096)")
     ax_b.set(xscale="log", yscale="log", xlabel="batch size B", ylabel="runs per minute",
              title="batch throughput (paper run, 20 s)")
     ax_b.legend(frameon=False)

@@ -12,7 +12,11 @@ per step (at t_k, at t_k + dt/2 for stages 2 and 3, and at t_k + dt).
 Kernel functions are compiled with ``error_model="numpy"`` (a division by zero gives inf/nan,
 which the integrator records as ``singular`` or ``diverged``, instead of raising inside the
 compiled loop) and the right-hand side is inlined into the RK4 loop at a single call site, so
-that no array arguments are passed (and reference-counted) per stage.
+that no array arguments are passed (and reference-counted) per stage. The right-hand side is one
+pass over the agents: the neighbour sums read a separate vector of every agent's y, the rest only
+the agent's own row, so each agent's RK4 stage update is done right after its slopes (no extra
+passes over the state). The arithmetic and its order are those of the textbook scheme, so the
+trajectories are bit-identical to it (tests/test_engine_kernel.py).
 """
 
 from __future__ import annotations
@@ -110,10 +114,6 @@ nonlinearity = _inline(plant.nonlinearity)
 # when shared by all agents), then d_j(t) for each order j whose disturbance is shared.
 TT_T, TT_TD, TT_Y0, TT_F, TT_FD = range(5)
 NTT = 5
-# Columns of the per-agent work array ``W`` (N, NW) passed from phase 1 to phase 2 of the RHS.
-(W_ZETA, W_DELTA, W_MARGIN, W_L1, W_U1, W_F, W_FD, W_PL, W_PU, W_S, W_PSI, W_PSIL, W_PSIU,
- W_PSIT) = range(14)  # columns of W (N, NW)
-NW = 14
 
 
 @njit(**KERNEL_OPTIONS)
@@ -165,23 +165,23 @@ def time_terms(t, agent, scen, flags, dist, shared, tt):
 
 
 @njit(inline='always', **KERNEL_OPTIONS)
-def _rhs(t, tt, shared, Y, ys, dX, KS, upd, h_upd, out, ns, want_obs, gains, agent, scen,
-         flags, dist, indptr, indices, weights, pins, Q, alpha, dhat, wdot, W):
+def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, gains, agent,
+         scen, flags, dist, indptr, indices, weights, pins, Q, alpha, dhat, wdot):
     """Right-hand side at the state ``Y[ys]`` (N, S) with the time-only terms ``tt`` given
     (see :func:`closed_loop_rhs`); slopes into ``dX``, observation channels (when
     ``want_obs``) into ``out[ns]``.
 
-    Phase 1 reads every agent's y (neighbour sums, eq. 3); phase 2 then reads only the agent's
-    own row, so the RK4 stage update of that row can follow it at once (``upd``: -1 none;
-    0, 1, 2: ``KS = (0, KS, KS) + (1, 2, 2) dX`` and ``Y[1] = Y[0] + h_upd dX``; 3:
-    ``Y[0] += h_upd (KS + dX)``, the classical ``X + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` in that
-    order of operations).
+    One pass over the agents. The neighbour sums read the y of every agent from ``yv[yc]``
+    (equal to ``Y[ys, :, 0]``); everything else reads only the agent's own row, so the RK4 stage
+    update of that row follows at once (``upd``: -1 none; 0, 1, 2: ``KS = (0, KS, KS) +
+    (1, 2, 2) dX`` and ``Y[1] = Y[0] + h_upd dX``; 3: ``Y[0] += h_upd (KS + dX)``, the
+    classical ``X + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` in that order of operations), and the new
+    y goes to ``yv[1 - yc]`` for the next stage.
 
     Returns
     -------
     margin, agent : float, int
-        As :func:`closed_loop_rhs`; with ``upd >= 0`` and ``margin`` not > 0 phase 2 is
-        skipped (the integrator stops).
+        As :func:`closed_loop_rhs`.
     bad : int
         First agent whose updated state (``upd`` 3) is not finite, else -1.
     """
@@ -208,20 +208,21 @@ def _rhs(t, tt, shared, Y, ys, dX, KS, upd, h_upd, out, ns, want_obs, gains, age
     iU = 5 * n - 1
     iLt = 6 * n - 1
     iUt = 6 * n
-    # phase 1, over agents: neighbour sums (eq. 3), bounds (6)-(8), barrier (7) and partials
+    best = np.inf
+    best_i = -1
+    bad = -1
     for i in range(N):
-        y_i = Y[ys, i, 0]
+        # neighbour sums (eq. 3) over the stage input's y of every agent, ``yv[yc]``
+        y_i = yv[yc, i]
         acc = 0.0
         deg = 0.0
         for k in range(indptr[i], indptr[i + 1]):
             w = weights[k]
-            acc += w * (y_i - Y[ys, indices[k], 0])
+            acc += w * (y_i - yv[yc, indices[k]])
             deg += w
         b_i = pins[i]
-        W[i, W_ZETA] = acc + b_i * (y_i - y0)  # eq. (3)
-        W[i, W_DELTA] = deg + b_i
-    for i in range(N):
-        zeta = W[i, W_ZETA]
+        zeta = acc + b_i * (y_i - y0)  # eq. (3)
+        delta = deg + b_i
         if shared_f:
             F = tt[TT_F]
             Fd = tt[TT_FD]
@@ -236,53 +237,18 @@ def _rhs(t, tt, shared, Y, ys, dX, KS, upd, h_upd, out, ns, want_obs, gains, age
         p_l = F + L1  # eq. (8)
         p_u = F + U1
         eta = T * zeta  # eq. (6)
-        W[i, W_MARGIN] = min(p_l + eta, p_u - eta)
-        W[i, W_L1] = L1
-        W[i, W_U1] = U1
-        W[i, W_F] = F
-        W[i, W_FD] = Fd
-        W[i, W_PL] = p_l
-        W[i, W_PU] = p_u
-        W[i, W_S] = barrier_transform(zeta, T, p_l, p_u)
-        psi, psi_l, psi_u, psi_t = barrier_partials(zeta, T, p_l, p_u)
-        W[i, W_PSI] = psi
-        W[i, W_PSIL] = psi_l
-        W[i, W_PSIU] = psi_u
-        W[i, W_PSIT] = psi_t
-    # distance to the barrier and the agent attaining it
-    best = np.inf
-    best_i = -1
-    if ctrl != 2:  # open loop: no barrier to respect
-        for i in range(N):
-            margin = W[i, W_MARGIN]
-            if margin != margin:  # NaN: report the first agent that produced it
-                if best == best:
-                    best = margin
-                    best_i = i
-            elif best == best and margin < best:
+        margin = min(p_l + eta, p_u - eta)
+        if ctrl == 2:  # open loop: no barrier to respect
+            margin = np.inf
+        if margin != margin:  # NaN: report the first agent that produced it
+            if best == best:
                 best = margin
                 best_i = i
-        if upd >= 0 and not (best > 0.0):  # RK4 stops here; solve_ivp wants every slope
-            return best, best_i, -1
-    bad = -1
-    # phase 2, per agent: the backstepping chain, auxiliary system, filters, plant, observer
-    for i in range(N):
-        y_i = Y[ys, i, 0]
-        zeta = W[i, W_ZETA]
-        delta = W[i, W_DELTA]
-        F = W[i, W_F]
-        Fd = W[i, W_FD]
-        p_l = W[i, W_PL]
-        p_u = W[i, W_PU]
-        s = W[i, W_S]
-        psi = W[i, W_PSI]
-        psi_l = W[i, W_PSIL]
-        psi_u = W[i, W_PSIU]
-        psi_t = W[i, W_PSIT]
-        margin = W[i, W_MARGIN] if ctrl != 2 else np.inf
-        eta = T * zeta
-        L1 = W[i, W_L1]
-        U1 = W[i, W_U1]
+        elif best == best and margin < best:
+            best = margin
+            best_i = i
+        s = barrier_transform(zeta, T, p_l, p_u)
+        psi, psi_l, psi_u, psi_t = barrier_partials(zeta, T, p_l, p_u)
         # coordinates (eq. 21), observer estimates (eq. 18), virtual controls (40, 56), v (71)
         for j in range(n):
             if j == 0:
@@ -412,17 +378,20 @@ def _rhs(t, tt, shared, Y, ys, dX, KS, upd, h_upd, out, ns, want_obs, gains, age
                 k = dX[i, r]
                 KS[i, r] = k
                 Y[1, i, r] = Y[0, i, r] + h_upd * k
+            yv[1 - yc, i] = Y[1, i, 0]
         elif upd == 1 or upd == 2:
             for r in range(S):
                 k = dX[i, r]
                 KS[i, r] = KS[i, r] + 2.0 * k
                 Y[1, i, r] = Y[0, i, r] + h_upd * k
+            yv[1 - yc, i] = Y[1, i, 0]
         elif upd == 3:
             for r in range(S):
                 x = Y[0, i, r] + h_upd * (KS[i, r] + dX[i, r])
                 Y[0, i, r] = x
                 if bad < 0 and not math.isfinite(x):
                     bad = i
+            yv[1 - yc, i] = Y[0, i, 0]
     return best, best_i, bad
 
 
@@ -460,10 +429,13 @@ def closed_loop_rhs(t, X, dX, obs, want_obs, gains, agent, scen, flags, dist,
     shared_terms(agent, dist, shared)
     tt = np.empty(NTT + n)
     time_terms(t, agent, scen, flags, dist, shared, tt)
-    m, a, _ = _rhs(t, tt, shared, X.reshape((1, N, S)), 0, dX, dX, -1, 0.0,
+    yv = np.empty((1, N))
+    for i in range(N):
+        yv[0, i] = X[i, 0]
+    m, a, _ = _rhs(t, tt, shared, X.reshape((1, N, S)), 0, yv, 0, dX, dX, -1, 0.0,
                    obs.reshape((1,) + obs.shape), 0, want_obs, gains, agent, scen, flags, dist,
                    indptr, indices, weights, pins, scratch[0], scratch[1], scratch[2],
-                   scratch[3], np.empty((N, NW)))
+                   scratch[3])
     return m, a
 
 
@@ -527,7 +499,10 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
     alpha = np.zeros(n)
     dhat = np.zeros(n)
     wdot = np.zeros(n)
-    W = np.empty((N, NW))
+    yv = np.empty((2, N))  # y of the stage input (yv[yc]) and of the next one
+    for i in range(N):
+        yv[0, i] = X0[i, 0]
+    yc = 0
     shared = np.empty(1 + n, dtype=np.int64)
     shared_terms(agent, dist, shared)
     tt = np.empty(NTT + n)
@@ -555,10 +530,11 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
                 h_upd = c
             if stage != 2:  # stages 2 and 3 share t + dt/2
                 time_terms(ts, agent, scen, flags, dist, shared, tt)
-            m, a, bad = _rhs(ts, tt, shared, Y, 0 if stage == 0 else 1, K, KS,
+            m, a, bad = _rhs(ts, tt, shared, Y, 0 if stage == 0 else 1, yv, yc, K, KS,
                              -1 if last else stage, h_upd, out, ns, want and stage == 0,
                              gains, agent, scen, flags, dist, indptr, indices, weights, pins,
-                             Q, alpha, dhat, wdot, W)
+                             Q, alpha, dhat, wdot)
+            yc = 1 - yc
             if not (m > 0.0):
                 _stop(status, m, a, ts)
                 stop = True
