@@ -189,10 +189,7 @@ def baseline_singularity(metrics=None, record=None):
         if len(st):
             t = float(st["value"].min())
             sa = m.loc[m["metric"] == "singularity_agent", "value"].dropna()
-            if len(sa):
-                agent = int(sa.iloc[0])
-            elif "agent" in st.columns and int(st["agent"].iloc[0]) > 0:
-                agent = int(st.loc[st["value"].idxmin(), "agent"])
+            agent = int(sa.iloc[0]) if len(sa) else None
     for run in _runs(record):
         if (run.get("controller") == "ptftc" and run.get("status") == "singular"
                 and run.get("variant", "default") in MAIN_VARIANTS):

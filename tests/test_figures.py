@@ -153,3 +153,46 @@ def test_extras_and_render():
 def test_missing_agent_is_an_error():
     with pytest.raises(ValueError, match="agent 7"):
         figures.fig_agent(synthetic(), 7, -1, 1)
+
+
+@pytest.mark.slow
+def test_figures_stage_draws_what_its_inputs_allow(tmp_path):
+    from pipelines.figures import figures_stage
+    from stppc import io
+    from stppc.errors import ConfigError
+
+    res, out = tmp_path / "results", tmp_path / "figs"
+    io.write_parquet(synthetic(3), res / "simulate/trajectories.parquet")
+    io.write_json({"config": {"plant": {"kind": "pendulum"},
+                              "saturation": {"u_min": -20.0, "u_max": 17.5},
+                              "topology": {"kind": "edges", "n_agents": 3,
+                                           "edges": [[2, 1, 1.0], [3, 2, 1.0]],
+                                           "pins": [1.0, 0.0, 1.0]}}},
+                  res / "simulate/run.json")
+    cfg = {"results": str(res), "out_dir": str(out), "dpi": 150, "formats": ["png"]}
+    rec = figures_stage(cfg)
+    assert rec["status"] == "partial" and not rec["reused"]
+    assert rec["figures"] == ["fig1", "fig2", "fig3", "fig4", "fig5", "fig7", "fig8"]
+    assert "compare/trajectories.parquet" in rec["missing"]["fig6"]
+    assert sorted(p.name for p in out.glob("*.png")) == [f"{f}.png" for f in rec["figures"]]
+    assert figures_stage(cfg)["reused"]
+    with pytest.raises(ConfigError, match="dpi"):
+        figures_stage({**cfg, "dpi": 100})
+    with pytest.raises(ConfigError, match="results"):
+        figures_stage({**cfg, "results": str(tmp_path / "nothing")})
+
+
+def test_baseline_singularity_from_metrics_or_record():
+    from pipelines.figures import baseline_singularity
+
+    m = pd.DataFrame({"run": ["baseline"] * 2 + ["baseline[saturation=none]"],
+                      "controller": ["ptftc"] * 3,
+                      "variant": ["default", "default", "saturation=none"], "agent": [0] * 3,
+                      "metric": ["singularity_time", "singularity_agent", "singularity_time"],
+                      "value": [6.9085, 3.0, 1.0]})
+    assert baseline_singularity(m) == (6.9085, 3)  # the diagnostic run's 1.0 is not the main
+    rec = {"runs": {"baseline": {"controller": "ptftc", "variant": "default",
+                                 "status": "singular", "event_time": 6.9, "event_agent": 1}}}
+    assert baseline_singularity(None, rec) == (6.9, 1)
+    ok = {"runs": {"baseline": {"controller": "ptftc", "variant": "default", "status": "ok"}}}
+    assert baseline_singularity(m.iloc[:0], ok) is None
