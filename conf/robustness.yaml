@@ -50,7 +50,11 @@ robustness:
   point_mass_inertia: true
   calibration:
     top: 16             # best design points that seed the search (the population size)
-    maxiter: 12         # generations of scipy.optimize.differential_evolution (vectorised)
+    maxiter: 20         # generations of scipy.optimize.differential_evolution (vectorised)
+    # objective of a "good fit": at most 1, e.g. both starts within 0.7 s (claim 3 reads
+    # "about 7 s" to 1 s) and converged by T_b; the table gives each unknown's range over every
+    # evaluated point (Sobol or search) that fits this well
+    good_fit: 1.0
     # objective = sum over 7 s, 12 s of (start error / time_scale_s)^2 + (entry delay /
     # entry_scale_s)^2 + max(0, max|zeta(T_b)| / F_inf - 1)^2 (+ failure_penalty if not ok):
     # a visible saturation episode starting 1 s off costs as much as entering the bounds T_a

@@ -80,7 +80,8 @@ ROLES = ("stppc", "baseline", "baseline_unsat")
 @dataclass
 class CalibrationSettings:
     top: int = 16
-    maxiter: int = 12
+    maxiter: int = 20
+    good_fit: float = 1.0
     time_scale_s: float = 1.0
     entry_scale_s: float = 0.56
     failure_penalty: float = 100.0
@@ -297,6 +298,20 @@ def point_config(cfg: dict, params: list[Parameter], values: dict | None,
         for p, v in scaled:
             _set(c, p.key, float(v) * peak)
     return c
+
+
+def check_keys(cfg: dict, params: list[Parameter]) -> None:
+    """Every parameter's ``key`` names a value of the stage config (a mapping for a choice
+    of mappings); ConfigError naming the parameter otherwise."""
+    for p in params:
+        try:
+            node = _get(cfg, p.key)
+        except (KeyError, IndexError, ValueError, TypeError):
+            raise ConfigError(f"robustness.parameters.{p.name}.key", p.key,
+                              "no such key in the stage config") from None
+        if p.categorical and not isinstance(node, dict):
+            raise ConfigError(f"robustness.parameters.{p.name}.key", p.key,
+                              "a choice of mappings needs a mapping node")
 
 
 def default_values(cfg: dict, params: list[Parameter]) -> dict:
@@ -778,22 +793,24 @@ def sensitivity_figure(sens: pd.DataFrame, controllers=CONTROLLERS):
 
 # ----------------------------------------------------------------------------- calibration
 def _objective_batch(cfg, params, cal_idx, base_u, th, cal, sample_dt, point_mass):
-    """Vectorised objective for differential_evolution: x of shape (len(cal_idx), S)."""
+    """Vectorised objective for differential_evolution: x of shape (len(cal_idx), S). Every
+    evaluated point (full unit coordinates) and its objective are appended to ``evals``."""
     evals = []
 
     def f(x):
         x = np.atleast_2d(np.asarray(x).T if np.ndim(x) == 2 else x[None, :])
-        pts = []
+        pts, us = [], []
         for row in x:
             u = base_u.copy()
             u[cal_idx] = row
+            us.append(u)
             vals = unit_values(params, u)
             pts.append(make_point(cfg, params, -1, CALIBRATED, vals, sample_dt, point_mass))
         res = _run_point_batch(pts, with_baseline=False)
         out = np.array([match_errors(_view(r["stppc"], p.stppc, "stppc"),
                                      p.stppc["controller"], th, cal)["objective"]
                         for p, r in zip(pts, res)])
-        evals.append(len(out))
+        evals.extend(zip(us, out))
         return out
 
     return f, evals
@@ -831,31 +848,47 @@ def calibrate(cfg: dict, params: list[Parameter], samples: pd.DataFrame, units: 
     u = base_u.copy()
     u[cal_idx] = res.x
     values = unit_values(params, u)
-    return {"values": values, "labels": {p.name: p.label(values[p.name]) for p in params
+    # every point evaluated that fits about as well: how far the fit pins each unknown down
+    pool = [(units[i], o) for i, o in zip(st["sample"], st["objective"])] + evals
+    good = [unit_values(params, x) for x, o in pool if o <= cal.good_fit]
+    return {"values": values, "good_fits": good, "labels": {p.name: p.label(values[p.name]) for p in params
                                          if p.name in [params[i].name for i in cal_idx]},
             "unit": u, "objective": float(res.fun),
             "best_sobol": {"sample": int(best["sample"].iloc[0]),
                            "objective": float(best["objective"].iloc[0])},
-            "evaluations": int(sum(evals)), "message": str(res.message),
+            "evaluations": len(evals), "message": str(res.message),
             "calibrated": [params[i].name for i in cal_idx]}
+
+
+def _fit_range(p: Parameter, vals: list) -> str:
+    """The values of one parameter over the good fits: min-max, or the options seen."""
+    if p.kind == "choice":
+        return "; ".join(dict.fromkeys(p.label(v) for v in vals))
+    return f"{p.label(min(vals))} - {p.label(max(vals))}"
 
 
 def calibration_table(params: list[Parameter], defaults: dict, cal: dict,
                       samples: pd.DataFrame, units: np.ndarray, th) -> pd.DataFrame:
-    """Calibrated values beside the default assumptions (``kind = parameter``) and the
-    quantities the paper reports, at the default, best Sobol and calibrated points
-    (``kind = target``)."""
+    """Calibrated values beside the default assumptions (``kind = parameter``; with
+    ``good_fits``, the number of evaluated points, Sobol or search, whose objective is at most
+    ``good_fit``, and ``good_fit_range``, the values of the parameter over them: a wide range
+    means the paper's numbers do not pin the parameter down), the quantities the paper reports
+    at the default, best Sobol and calibrated points (``kind = target``), and the claims'
+    outcomes there (``kind = claim``)."""
     rows = []
     best = unit_values(params, units[cal["best_sobol"]["sample"]])
+    good = cal["good_fits"]
     for p in params:
         d, c = defaults[p.name], cal["values"][p.name]
         calibrated = p.name in cal["calibrated"]
+        fit = _fit_range(p, [g[p.name] for g in good]) if calibrated and good else None
         rows.append({"kind": "parameter", "name": p.name, "register": p.register,
                      "paper": None, "default": p.label(d) if d is not None else None,
                      "best_sobol": p.label(best[p.name]),
                      "calibrated": p.label(c) if calibrated else None,
                      "low": p.label(p.value(0.0)) if p.kind != "choice" else None,
                      "high": p.label(p.value(1.0)) if p.kind != "choice" else None,
+                     "good_fits": len(good) if calibrated else None, "good_fit_range": fit,
                      "note": ("ratio of the peak torque demand" if p.scale else "")
                      + ("" if calibrated else "baseline only: not calibrated")})
     st = samples[samples["controller"] == "stppc"]
@@ -873,7 +906,7 @@ def calibration_table(params: list[Parameter], defaults: dict, cal: dict,
         rows.append({"kind": "target", "name": col, "register": None, "paper": f"{paper:g}",
                      "default": f"{v[DEFAULT]:.4g}", "best_sobol": f"{v['best_sobol']:.4g}",
                      "calibrated": f"{v[CALIBRATED]:.4g}", "low": None, "high": None,
-                     "note": what})
+                     "good_fits": None, "good_fit_range": None, "note": what})
     for k in CLAIM_IDS:
         col = f"claim{k}"
         for ctrl in CONTROLLERS:
@@ -888,7 +921,8 @@ def calibration_table(params: list[Parameter], defaults: dict, cal: dict,
             rows.append({"kind": "claim", "name": f"claim{k}", "register": None,
                          "paper": "holds", "default": fmt[DEFAULT],
                          "best_sobol": fmt["best_sobol"], "calibrated": fmt[CALIBRATED],
-                         "low": None, "high": None, "note": ctrl})
+                         "low": None, "high": None, "good_fits": None, "good_fit_range": None,
+                         "note": ctrl})
     return pd.DataFrame(rows)
 
 
@@ -971,6 +1005,7 @@ def compute(cfg: dict) -> Robustness:
     s = settings_of(cfg)
     th = thresholds_of(cfg)
     params = parameters(s.parameters)
+    check_keys(cfg, params)
     units = design(params, s.samples, s.seed)
     pm = s.point_mass_inertia
     timings = {}
@@ -1030,8 +1065,10 @@ def robustness_stage(cfg: dict, out_dir, overrides=None) -> dict:
         "fractions": {f"{r.controller}:claim{r.claim}": {
             "fraction": r.fraction, "ci": [r.ci_low, r.ci_high], "n": r.n}
             for r in rob.fractions.itertuples()},
-        "decides": {f"{r.controller}:claim{r.claim}": r.decides for r in dec.itertuples()},
-        "calibration": {k: v for k, v in rob.calibrated.items() if k not in ("unit", "values")},
+        "decides": {f"{r.controller}:claim{r.claim}": r.decides if isinstance(r.decides, str)
+                    else None for r in dec.itertuples()},
+        "calibration": {k: v for k, v in rob.calibrated.items()
+                        if k not in ("unit", "values", "good_fits")},
         "sampling_check": rob.sampling_check,
         "timings": {k: round(v, 3) for k, v in rob.timings.items()},
         "files": list(FILES)})

@@ -72,6 +72,14 @@ def test_bad_range_names_the_key(entry, key):
     assert e.value.key == f"robustness.parameters.bad.{key}"
 
 
+def test_unknown_config_key_names_the_parameter(rcfg):
+    bad = {"x": {"kind": "uniform", "register": "A1", "key": "plant.mas", "reason": "typo",
+                 "low": 0.5, "high": 2.0}}
+    with pytest.raises(ConfigError) as e:
+        rob.check_keys(rcfg, rob.parameters(bad))
+    assert e.value.key == "robustness.parameters.x.key" and e.value.value == "plant.mas"
+
+
 def test_value_and_unit_are_inverse():
     u = np.array([0.0, 0.1, 0.5, 0.9, 1.0])
     lin = rob.Parameter("a", "A1", "plant.mass", "uniform", 0.5, 2.0)
@@ -283,6 +291,8 @@ def test_stage_writes_tables_and_reuses_a_finished_run(tmp_path):
     assert pd.isna(par.loc["T_p", "calibrated"])  # baseline only
     mass = float(par.loc["mass", "calibrated"])
     assert 0.5 <= mass <= 2.0
+    n_good = par.loc["mass", "good_fits"]
+    assert n_good >= 0 and (n_good == 0) == pd.isna(par.loc["mass", "good_fit_range"])
     assert set(cal["kind"]) == {"parameter", "target", "claim"}
     sens = io.read_parquet(tmp_path / "sensitivity.parquet")
     assert set(sens["kind"]) == {"main", "pair"}
