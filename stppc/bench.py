@@ -209,7 +209,8 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     c["solver"].update(t_end=sizes.paper_t_end, dt=1e-3, sample_dt=1e-3)
     p = build_problem(c)
     rows = []
-    t_rk4 = np.median(_timed(lambda: run_rk4(p, parallel=False), sizes.repeats))
+    walls = _timed(lambda: run_rk4(p, parallel=False), sizes.repeats)
+    t_rk4, t_rk4_best = np.median(walls), walls.min()
     cpu_rk4 = np.median(_timed(lambda: run_rk4(p, parallel=False), sizes.repeats,
                                clock=time.thread_time))
     # the compiled kernel alone, into an output array already in memory (no allocation)
@@ -234,7 +235,8 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
         return solve_ivp(lambda t, y: engine.rhs_flat(t, y, N, *args)[0], (0.0, t_eval[-1]),
                          x0, method="LSODA", rtol=1e-8, atol=1e-10, t_eval=t_eval)
 
-    t_lsoda = np.median(_timed(lsoda, sizes.lsoda_repeats))
+    walls_l = _timed(lsoda, sizes.lsoda_repeats)
+    t_lsoda, t_lsoda_best = np.median(walls_l), walls_l.min()
     with PeakMemory() as mem_l:
         sol = lsoda()
     S = n_states(p.order)
@@ -245,8 +247,12 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     t_full = time.perf_counter() - t0
     ref = "solve_ivp LSODA rtol=1e-8 (same RHS)"
     rows += [
-        _row("paper_run", "time_per_run", t_rk4, "s", "RK4 dt=1e-3, 20 s, serial", ref, t_lsoda,
+        _row("paper_run", "time_per_run", t_rk4, "s",
+             f"median of {sizes.repeats}; RK4 dt=1e-3, 20 s, serial", ref, t_lsoda,
              t_lsoda / t_rk4, N=N, n=p.order, B=1, threads=1),
+        _row("paper_run", "time_per_run_best", t_rk4_best, "s",
+             f"fastest of {sizes.repeats} runs", "fastest LSODA run", t_lsoda_best,
+             t_lsoda_best / t_rk4_best, N=N, n=p.order, B=1, threads=1),
         _row("paper_run", "time_per_run_cpu", cpu_rk4, "s",
              "CPU time of the same run (thread_time): unaffected by other processes' load",
              "wall time", t_rk4, cpu_rk4 / t_rk4, N=N, n=p.order, B=1, threads=1),
@@ -283,10 +289,14 @@ def bench_batch(ctx: dict, sizes: Sizes) -> list:
             run_rk4(batch_problem(p, 2, sizes.batch_sample_dt), parallel=True)  # warm-up
             for B in sizes.batches:
                 bp = batch_problem(p, B, sizes.batch_sample_dt)
-                with PeakMemory() as mem:
-                    t0, c0 = time.perf_counter(), time.process_time()
-                    res = run_rk4(bp, parallel=True)
-                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                wall = math.inf
+                for _ in range(max(1, min(5, 64 // B))):  # small batches: best of a few
+                    with PeakMemory() as mem:
+                        t0, c0 = time.perf_counter(), time.process_time()
+                        res = run_rk4(bp, parallel=True)
+                        w, c = time.perf_counter() - t0, time.process_time() - c0
+                    if w < wall:
+                        wall, cpu = w, c
                 rate = 60.0 * B / wall
                 n_ok = sum(r.status == "ok" for r in res)
                 setting = f"B={B} threads={threads} sample_dt={sizes.batch_sample_dt}"
