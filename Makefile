@@ -57,7 +57,7 @@ golden: $(STAMP)
 # claims across plausible values of the unknowns (conf/robustness.yaml); reduced size for a
 # quick look: make robustness ARGS="robustness.samples=64"
 robustness: $(STAMP)
-	$(PY) -m pipelines.robustness out_dir=results/paper/robustness $(ARGS)
+	$(PY) -m pipelines.robustness out_dir=results/paper/robustness_full $(ARGS)
 
 figures: $(STAMP)
 	$(PY) -m pipelines.figures

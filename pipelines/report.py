@@ -53,7 +53,9 @@ def inputs(cfg: dict) -> dict:
     found = {f"results/{rel}": r / rel for rel in TABLES}
     found.update({f"figures/{p.name}": p for p in sorted(fig.glob("*.png"))})
     found["figures/run.json"] = fig / tracking.RECORD_NAME
-    found.update({f"robustness/{p.name}": p for p in sorted((r / "robustness").glob("*.parquet"))})
+    for sub in ("robustness", "robustness_full"):
+        found.update({f"{sub}/{p.name}": p for p in sorted((r / sub).glob("*.parquet"))})
+        found[f"{sub}/run.json"] = r / sub / tracking.RECORD_NAME
     found["reconstruction"] = Path(cfg["reconstruction"])
     found["bench"] = Path(cfg["bench"])
     return found

@@ -32,8 +32,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-STAGES = ("simulate", "compare", "ablate", "figures", "report")
-SIM_STAGES = ("simulate", "compare", "ablate")
+STAGES = ("simulate", "compare", "ablate", "robustness", "figures", "report")
+SIM_STAGES = ("simulate", "compare", "ablate", "robustness")
+#: the reduced robustness design that make reproduce runs (make robustness runs the full one)
+REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
+                      "robustness.calibration.maxiter=8"]
 
 
 @dataclass
@@ -181,7 +184,27 @@ def run_report(ctx: Context) -> Outcome:
     return Outcome("reused" if rec["reused"] else "computed", str(out))
 
 
+def run_robustness(ctx: Context) -> Outcome:
+    missing = _missing("robustness", "robustness tables")
+    if missing:
+        return missing
+    import pipelines.robustness  # noqa: F401  (registers the robustness schema with Hydra)
+
+    own = ctx.stage_overrides.setdefault("robustness", [])
+    for ov in reversed(REDUCED_ROBUSTNESS):
+        if ov.split("=")[0] not in {o.split("=")[0] for o in own}:
+            own.insert(0, ov)
+
+    def load():
+        from stppc import robustness
+
+        return robustness.robustness_stage
+
+    return _sim_stage(ctx, "robustness", "robustness", load)
+
+
 RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablate,
+           "robustness": run_robustness,
            "figures": run_figures, "report": run_report}
 
 

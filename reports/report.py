@@ -357,20 +357,67 @@ else:
     display(HTML(missing_box("results/bench.parquet (run make bench)")))
 
 # %% [markdown]
-# ## Robustness
+# ## Robustness: which claims hold across plausible values of what the paper leaves out
 #
-# Placeholder for the robustness sweeps (issue 7): any tables under
-# `results/paper/robustness/*.parquet` are listed here.
+# `python -m pipelines.robustness` (issue 7) samples every sampled entry of the assumptions
+# register over a plausible range (`conf/robustness.yaml`, each range with its reason) with a
+# scrambled Sobol design, runs STPPC and the baseline stand-in at every point through the batched
+# engine, and judges each claim of the ledger at every point. `make reproduce` runs a reduced
+# design; `make robustness` the full one (512 points).
 
 # %%
-rob = sorted((R / "robustness").glob("*.parquet"))
-if not rob:
-    display(HTML(missing_box("results/paper/robustness/*.parquet (robustness stage not run "
-                             "yet)")))
-for p in rob:
-    df = pd.read_parquet(p)
-    display(Markdown(f"**{p.name}**: {len(df)} rows"))
-    display(HTML(df.head(30).map(fmt).to_html(index=False)))
+RB = R / "robustness_full"  # make robustness (full design) if it was run, else make reproduce's
+if not (RB / "robustness.parquet").is_file():
+    RB = R / "robustness"
+if not (RB / "robustness.parquet").is_file():
+    display(HTML(missing_box("results/paper/robustness/robustness.parquet (run make robustness "
+                             "or make reproduce)")))
+else:
+    rob = pd.read_parquet(RB / "robustness.parquet")
+    rec = json.loads((RB / tracking.RECORD_NAME).read_text()) if (RB / tracking.RECORD_NAME).is_file() else {}
+    n_pts = int(rob["n"].max())
+    display(Markdown(
+        f"From `{RB.name}/`: **{n_pts} design points** (seed and size in the run record; config hash "
+        f"`{rec.get('config_hash', '?')[:12]}`). *fraction* is the share of points where the "
+        "claim holds, with its 95 % interval. For the baseline, a run that stopped at the "
+        "barrier is judged on its samples before the stop, which flatters it on claims 1, 2, 5 "
+        "and 6; *holds and completed* counts the points where the claim holds and the run "
+        "reached t_end."))
+    tab = rob.copy()
+    tab["fraction [95 % CI]"] = [f"{f:.3f} [{lo:.3f}, {hi:.3f}]" for f, lo, hi in
+                                 zip(tab["fraction"], tab["ci_low"], tab["ci_high"])]
+    wide = tab.pivot(index="claim", columns="controller", values="fraction [95 % CI]")
+    done = tab.pivot(index="claim", columns="controller", values="holds_completed")
+    done = done.astype("Int64").astype(object).where(done.notna(), "")
+    wide = wide.join(done.add_prefix("holds and completed: "))
+    wide.insert(0, "claim text", tab.drop_duplicates("claim").set_index("claim")["claim_text"])
+    wide = wide.astype(object).where(wide.notna(), "")
+    display(HTML(wide.reset_index().to_html(index=False, classes="robustness")))
+
+    if (RB / "sensitivity.parquet").is_file():
+        from stppc.figures import render
+        from stppc.robustness import deciders, sensitivity_figure
+
+        sens = pd.read_parquet(RB / "sensitivity.parquet")
+        display(Markdown("### Sensitivity: which unspecified parameter decides each claim"))
+        dec = deciders(sens)
+        display(HTML(dec.map(fmt).to_html(index=False)))
+        fig = sensitivity_figure(sens)
+        display(HTML(f'<figure class="robustness-figure">{img_tag(render(fig, "png", 150), "sensitivity")}'
+                     "<figcaption>First-order index of each claim's outcome and Spearman's rho "
+                     "of its measured value, by parameter (stppc.robustness.sensitivity_figure)"
+                     "</figcaption></figure>"))
+
+    if (RB / "calibration.parquet").is_file():
+        cal = pd.read_parquet(RB / "calibration.parquet")
+        display(Markdown(
+            "### Calibration to the paper's numbers\n\nValues of the unspecified parameters, "
+            "inside their ranges, that best match what the paper reports numerically (saturation "
+            "near 7 s and 12 s, entry before T_a, convergence before T_b). **These are not the "
+            "default assumptions**: the simulations above and the scorecard use the defaults."))
+        for kind, d in cal.groupby("kind", sort=False):
+            display(Markdown(f"**{kind}**"))
+            display(HTML(d.drop(columns=["kind"]).map(fmt).to_html(index=False)))
 
 # %% [markdown]
 # ## Reconstruction choices and assumptions register
