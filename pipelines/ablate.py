@@ -23,7 +23,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, ROOT, guarded, run_stage
+from pipelines.common import CONF_DIR, ROOT, cli, guarded, run_stage
 from stppc import ablation, io, tracking
 from stppc.scenario import build_problem
 
@@ -85,4 +85,4 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -15,7 +15,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, ROOT, guarded, overrides, plain
+from pipelines.common import CONF_DIR, ROOT, cli, guarded, overrides, plain
 from stppc import comparison, gate
 from stppc.errors import ConfigError
 
@@ -56,4 +56,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

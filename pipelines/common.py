@@ -1,11 +1,23 @@
 """Shared plumbing of the Hydra entry points: config registration, conversion to plain
-dicts, uniform handling of bad input (one message, non-zero exit, nothing written), the run
-record's job context (:func:`run_stage`) and the sweep callback (:class:`SweepTracking`)."""
+dicts, uniform handling of bad input (one message, non-zero exit, nothing written: :func:`guarded`
+inside the task, :func:`cli` around Hydra's own command-line errors), the run record's job
+context (:func:`run_stage`) and the sweep callback (:class:`SweepTracking`).
+
+Every entry point ends with ``cli(main)``::
+
+    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+    @guarded
+    def main(cfg): ...
+
+    if __name__ == "__main__":
+        cli(main)
+"""
 
 from __future__ import annotations
 
 import functools
 import os
+import re
 import shutil
 import sys
 import warnings
@@ -25,6 +37,15 @@ from stppc.schema import StppcConfig
 ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = str(ROOT / "conf")
 EXIT_BAD_INPUT = 2
+#: Set next to ``HYDRA_FULL_ERROR=1`` by :func:`cli` (children inherit both): the full-error
+#: mode is ours, not the user's, so a child entry point still reports bad input in one line.
+CLI_MARK = "STPPC_CLI_FULL_ERROR"
+#: The multirun started in this process (``(callback, config)``), for :func:`cli` to summarise
+#: a sweep whose jobs failed (Hydra then skips ``on_multirun_end``).
+_ACTIVE_SWEEP: list = []
+#: True once a task or a multirun has started in this process (errors before that come from
+#: Hydra reading the command line).
+_STARTED = [False]
 
 # conf/hydra/launcher/{joblib,submitit_local,submitit_slurm}.yaml carry the plugins' names, so
 # that `hydra/launcher=joblib` selects them; Hydra then also checks them against the plugin's
@@ -43,10 +64,28 @@ register_configs()
 
 
 def plain(cfg: DictConfig) -> dict:
-    """Resolved config as a plain dict, without the ``hydra`` node."""
-    d = OmegaConf.to_container(cfg, resolve=True)
+    """Resolved config as a plain dict, without the ``hydra`` node. A value that does not
+    resolve (``solver.dt='${oops}'``, a missing ``???``) is bad input: :class:`ConfigError`."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        d = OmegaConf.to_container(cfg, resolve=True)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", None) or "?"
+        raise ConfigError(key, _raw_value(cfg, key), _first_line(exc)) from None
     d.pop("hydra", None)
     return d
+
+
+def _raw_value(cfg: DictConfig, key: str):
+    """The unresolved value at a dotted key such as ``controller.c[1]`` (None if absent)."""
+    node = OmegaConf.to_container(cfg, resolve=False)
+    for part in re.findall(r"[^.\[\]]+", key):
+        try:
+            node = node[int(part)] if isinstance(node, list) else node[part]
+        except (KeyError, IndexError, ValueError, TypeError):
+            return None
+    return node
 
 
 def overrides() -> list[str]:
@@ -75,16 +114,19 @@ def job_info() -> dict:
 
 
 def run_stage(stage: str, fn, cfg: DictConfig) -> dict:
-    """Run a stage function ``fn(cfg_dict, out_dir, overrides=...)`` as a tracked job: stale
-    temporary files of a killed earlier attempt are removed, the run record gets the Hydra
-    job, an unexpected error leaves a ``failed`` record, and one line says what happened
-    (``(reused)`` when a finished run was found and nothing was recomputed)."""
+    """Run a stage function ``fn(cfg_dict, out_dir, overrides=...)`` as a tracked job: the
+    run directory is locked for the job (:func:`stppc.tracking.run_lock`: two sweeps writing
+    the same job directory compute it once), stale temporary files of a killed earlier
+    attempt are removed, the run record gets the Hydra job, an unexpected error leaves a
+    ``failed`` record, and one line says what happened (``(reused)`` when a finished run was
+    found and nothing was recomputed)."""
     out = cfg.out_dir
-    tracking.remove_partial(out)
     args = plain(cfg)
     ov = overrides()
-    with tracking.job_context(job_info()), tracking.failure_recorded(out, args, stage, ov):
-        rec = fn(args, out, overrides=ov)
+    with tracking.run_lock(out):
+        tracking.remove_partial(out)
+        with tracking.job_context(job_info()), tracking.failure_recorded(out, args, stage, ov):
+            rec = fn(args, out, overrides=ov)
     print(f"{stage}: {rec['status']}{' (reused)' if rec.get('reused') else ''} -> {out}")
     return rec
 
@@ -141,12 +183,22 @@ class SweepTracking(Callback):
         self._poller = progress.Poller(lambda: catalog.count_records(sweep_dir),
                                        total=sweep_size(config), desc=config.hydra.job.name,
                                        interval=self.poll_s)
+        _ACTIVE_SWEEP[:] = [self, config]
+        _STARTED[0] = True
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        _ACTIVE_SWEEP.clear()
+        self.summarise(config)
+
+    def summarise(self, config: DictConfig, failed: bool = False) -> None:
+        """Write the sweep catalog and print the sweep's line. With ``failed`` (a job raised,
+        so Hydra skipped ``on_multirun_end``; called by :func:`cli`), the line also counts
+        the jobs that left no run record."""
         from stppc import catalog
 
         if self._poller is not None:
             self._poller.close()
+            self._poller = None
         if not self.catalog:
             return
         sweep_dir = Path(str(config.hydra.sweep.dir))
@@ -154,29 +206,166 @@ class SweepTracking(Callback):
         starts = [datetime.fromisoformat(s) for s in df["start"].dropna()]
         computed = sum(s >= self._started.replace(microsecond=0) for s in starts)
         statuses = ", ".join(f"{n} {k}" for k, n in df["status"].value_counts().items())
+        missing = ""
+        total = sweep_size(config)
+        if failed and total is not None and total > len(df):
+            missing = f"; {total - len(df)} of {total} jobs left no run record"
         print(f"sweep {sweep_dir}: {len(df)} runs ({statuses}); {computed} computed, "
-              f"{len(df) - computed} reused; catalog {sweep_dir / self.catalog}")
+              f"{len(df) - computed} reused{missing}; catalog {sweep_dir / self.catalog}")
 
 
-def _remove_if_empty(path) -> None:
-    p = Path(path)
+def _remove_if_empty(path, parents_below=None) -> None:
+    """Remove ``path`` if it is an empty directory, then those of its parents below
+    ``parents_below`` that are (now) empty."""
+    p = Path(path).absolute()
     if p.is_dir() and not any(p.iterdir()):
         shutil.rmtree(p, ignore_errors=True)
+    if parents_below is None:
+        return
+    stop = Path(parents_below).absolute()
+    for parent in p.parents:
+        if stop not in parent.parents or not parent.is_dir() or any(parent.iterdir()):
+            break
+        shutil.rmtree(parent, ignore_errors=True)
+
+
+class JobInputError(ValueError):
+    """Bad input of one multirun job, handed back to Hydra as the job's result (a plain
+    message, so that it pickles across the launchers' process boundaries)."""
+
+
+def _in_multirun() -> bool:
+    try:
+        return HydraConfig.get().mode == RunMode.MULTIRUN
+    except ValueError:
+        return False
 
 
 def guarded(fn):
     """Turn a :class:`ConfigError` into one line on stderr and exit status 2, leaving the
-    output directory as it was (Hydra creates it empty before the task runs)."""
+    output directory as it was (Hydra creates it empty before the task runs; an empty Hydra
+    job directory apart from ``out_dir``, and its empty parents below the working directory,
+    such as ``outputs/simulate/``, are removed too).
+
+    In a multirun the bad job fails alone: the line names the job, the error goes back to
+    Hydra as the job's result and the other jobs run; :func:`cli` reports it at the end."""
 
     @functools.wraps(fn)
     def wrapper(cfg: DictConfig):
+        _STARTED[0] = True
         try:
             return fn(cfg)
         except ConfigError as exc:
             out = OmegaConf.select(cfg, "out_dir", default=None)
             if out:
                 _remove_if_empty(out)
+            if job_dir := _hydra_output_dir():  # and the parents Hydra made below the cwd
+                _remove_if_empty(job_dir, parents_below=Path.cwd())
+            if _in_multirun():
+                num = OmegaConf.select(HydraConfig.get(), "job.num", default="?")
+                print(f"error: job {num}: {exc}", file=sys.stderr)
+                raise JobInputError(str(exc)) from None
             print(f"error: {exc}", file=sys.stderr)
             sys.exit(EXIT_BAD_INPUT)
 
     return wrapper
+
+
+def _hydra_output_dir() -> str | None:
+    try:
+        return str(HydraConfig.get().runtime.output_dir)
+    except (ValueError, AttributeError):
+        return None
+
+
+# ------------------------------------------------------------------ command-line errors
+def _first_line(text) -> str:
+    return next((ln.strip() for ln in str(text).splitlines() if ln.strip()), "")
+
+
+def _override_text(key: str | None, message: str, args) -> str:
+    """The override ``key=value`` an error is about: as Hydra quotes it in ``message``
+    (``Error merging override solver.dt=abc``), else the command-line argument for the key
+    Hydra names (``Could not override 'nosuch.key'``) or for ``key``."""
+    m = re.search(r"override (\S+=.*)$", _first_line(message))
+    if m:
+        return m.group(1)
+    m = re.search(r"override '([^']+)'", message)
+    key = m.group(1) if m else key
+    for a in args:
+        k, sep, _ = a.partition("=")
+        if sep and key and k.lstrip("+~") == key:
+            return a
+    return key or "?"
+
+
+def _raised_in_hydra(exc: BaseException) -> bool:
+    """True for an error Hydra itself raised while reading the command line, before any
+    task or sweep of this process started."""
+    tb, last = exc.__traceback__, None
+    while tb is not None:
+        last, tb = tb.tb_frame.f_code.co_filename, tb.tb_next
+    return not _STARTED[0] and last is not None and f"{os.sep}hydra{os.sep}" in last
+
+
+def command_line_error(exc: BaseException, args) -> str | None:
+    """One line naming the key and the value for an error Hydra raises on the command line
+    (malformed override, unknown group option, value of the wrong type, unknown key), or None
+    when ``exc`` is something else."""
+    from hydra.errors import (
+        ConfigCompositionException,
+        MissingConfigException,
+        OverrideParseException,
+    )
+    from omegaconf.errors import OmegaConfBaseException
+
+    if isinstance(exc, OverrideParseException):
+        lines = [ln.strip() for ln in str(exc.message).splitlines()
+                 if ln.strip() and not ln.startswith(("See https:", "Error parsing override"))]
+        return f"malformed override {exc.override}: {lines[0] if lines else 'syntax error'}"
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file and exc.options:
+        group, _, option = exc.missing_cfg_file.rpartition("/")
+        return f"unknown option {group}={option}: choose one of {sorted(exc.options)}"
+    if isinstance(exc, ConfigCompositionException):
+        cause = exc.__cause__
+        key = getattr(cause, "full_key", None) if isinstance(cause, OmegaConfBaseException) \
+            else None
+        reason = _first_line(cause) if key else _first_line(exc)
+        return f"invalid override {_override_text(key, str(exc), args)}: {reason}"
+    if isinstance(exc, (ValueError, TypeError)) and _raised_in_hydra(exc):
+        odd = [a for a in args if "=" in a and not a.partition("=")[0].lstrip("+~")]
+        return f"invalid override {' '.join(odd) or ' '.join(args)}: {exc}"
+    return None
+
+
+def cli(main) -> None:
+    """Run a Hydra entry point (its ``@hydra.main`` function) so that Hydra's own errors on
+    the command line -- a value of the wrong type, an unknown key, an unknown group option,
+    malformed override syntax -- end like the bad input :func:`guarded` catches: one line on
+    stderr naming the key and the value, exit status 2, nothing written (Hydra would print a
+    multi-line message and exit 1). A multirun in which jobs failed still writes its catalog
+    and prints its summary line (with the failures) before it exits non-zero. Any other error
+    is raised as it is. With ``HYDRA_FULL_ERROR=1`` set by the user, Hydra reports as usual."""
+    if os.environ.get("HYDRA_FULL_ERROR") == "1" and os.environ.get(CLI_MARK) != "1":
+        main()
+        return
+    # Hydra then raises its errors instead of printing them and exiting 1
+    os.environ.update({"HYDRA_FULL_ERROR": "1", CLI_MARK: "1"})
+    try:
+        main()
+    except Exception as exc:
+        sweep = None
+        if _ACTIVE_SWEEP:
+            callback, config = _ACTIVE_SWEEP
+            _ACTIVE_SWEEP.clear()
+            sweep = Path(str(config.hydra.sweep.dir))
+            callback.summarise(config, failed=True)
+        if isinstance(exc, (ConfigError, JobInputError)):
+            msg = str(exc)
+        else:
+            msg = command_line_error(exc, sys.argv[1:])
+        if msg is None:
+            raise
+        where = f"a job of sweep {sweep} failed: " if sweep is not None else ""
+        print(f"error: {where}{msg}", file=sys.stderr)
+        sys.exit(EXIT_BAD_INPUT)

@@ -11,7 +11,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, guarded, run_stage
+from pipelines.common import CONF_DIR, cli, guarded, run_stage
 from stppc import comparison
 
 ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
@@ -24,4 +24,4 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -22,7 +22,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, guarded, plain
+from pipelines.common import CONF_DIR, cli, guarded, plain
 from stppc import io, tracking
 from stppc.errors import ConfigError
 
@@ -313,4 +313,4 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

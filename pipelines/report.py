@@ -21,7 +21,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, guarded, plain
+from pipelines.common import CONF_DIR, cli, guarded, plain
 from pipelines.figures import ROOT, cached_record, file_digest, stage_key, write_bytes
 from stppc import io, tracking
 from stppc.errors import ConfigError
@@ -144,4 +144,4 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

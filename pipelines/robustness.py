@@ -14,7 +14,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, guarded, run_stage
+from pipelines.common import CONF_DIR, cli, guarded, run_stage
 from stppc import robustness
 
 ConfigStore.instance().store(name="robustness_schema", node=robustness.RobustnessConfig)
@@ -27,4 +27,4 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

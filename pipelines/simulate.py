@@ -11,7 +11,7 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, guarded, run_stage
+from pipelines.common import CONF_DIR, cli, guarded, run_stage
 from stppc import stages
 
 
@@ -22,4 +22,4 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

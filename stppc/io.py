@@ -3,12 +3,20 @@
 A file is written to a temporary name in its destination directory, flushed and fsynced, then
 renamed over the destination (``os.replace`` is atomic on POSIX), so a reader sees either the
 old complete file or the new complete file, never a truncated one.
+
+Parquet files carry a CRC32 checksum of every data page, and :func:`read_parquet` and
+:func:`verify_parquet` check them: a file damaged after it was written (a truncated copy, a
+flipped bit in a data page) raises :class:`CorruptFileError` naming it instead of being read:
+without the checksums most damage inside a page decodes without error into different
+numbers, and a check of the footer alone sees none of it.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import socket
 import tempfile
 from pathlib import Path
 
@@ -16,11 +24,48 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+#: Temporary file of a write in progress: ``.<name>.<host>~<pid>~<random>.tmp``, so that a
+#: cleanup can tell a killed writer's leftovers from another live process's write.
+TMP_NAME = re.compile(r"^\.(?P<name>.+)\.(?P<host>[A-Za-z0-9._-]+)~(?P<pid>\d+)~[^.~]+\.tmp$")
+
+
+def host_name() -> str:
+    """This host's name as it appears in temporary file names."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", socket.gethostname()) or "host"
+
 
 def _tmp_path(path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{host_name()}~{os.getpid()}~", suffix=".tmp",
+                               dir=path.parent)
     os.close(fd)
     return Path(tmp)
+
+
+def tmp_writer(tmp) -> tuple[str, int] | None:
+    """(host, pid) of the process writing the temporary file ``tmp``, or None when the name
+    does not say (an older naming)."""
+    m = TMP_NAME.match(Path(tmp).name)
+    return (m["host"], int(m["pid"])) if m else None
+
+
+def writer_alive(tmp) -> bool:
+    """Whether the process that is writing ``tmp`` still runs on this host (a temporary file of
+    another host counts as alive: it cannot be checked from here)."""
+    who = tmp_writer(tmp)
+    if who is None:
+        return False
+    host, pid = who
+    if host != host_name():
+        return True
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _umask() -> int:
@@ -50,7 +95,7 @@ def write_parquet(df: pd.DataFrame, path, metadata: dict | None = None) -> Path:
     tmp = _tmp_path(path)
     try:
         pq.write_table(table, tmp, compression="zstd", write_statistics=True,
-                       row_group_size=1 << 20)
+                       row_group_size=1 << 20, write_page_checksum=True)
         _fsync_replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -58,20 +103,42 @@ def write_parquet(df: pd.DataFrame, path, metadata: dict | None = None) -> Path:
     return path
 
 
-def read_parquet(path) -> pd.DataFrame:
-    """Read a parquet table; raises :class:`CorruptFileError` naming the file when it is
-    truncated or not parquet."""
-    path = Path(path)
+#: What pyarrow raises on a damaged file: a bad footer, page header or checksum, short reads.
+_READ_ERRORS = (pa.ArrowException, OSError, ValueError, KeyError)
+
+
+def _read_table(path: Path) -> pa.Table:
     try:
-        return pq.read_table(path).to_pandas()
-    except (pa.ArrowInvalid, pa.ArrowIOError, OSError) as exc:
+        return pq.read_table(path, page_checksum_verification=True)
+    except _READ_ERRORS as exc:
         raise CorruptFileError(path, str(exc)) from exc
 
 
+def read_parquet(path) -> pd.DataFrame:
+    """Read a parquet table, checking its page checksums; raises :class:`CorruptFileError`
+    naming the file when it is truncated, damaged, not parquet or absent."""
+    path = Path(path)
+    table = _read_table(path)
+    try:
+        return table.to_pandas()
+    except _READ_ERRORS as exc:
+        raise CorruptFileError(path, str(exc)) from exc
+
+
+def verify_parquet(path) -> None:
+    """Read the whole file with page-checksum verification, without converting it; raises
+    :class:`CorruptFileError` naming the file when it is damaged."""
+    _read_table(Path(path))
+
+
 def parquet_metadata(path) -> dict:
-    meta = pq.read_schema(path).metadata or {}
-    raw = meta.get(b"stppc")
-    return json.loads(raw) if raw else {}
+    path = Path(path)
+    try:
+        meta = pq.read_schema(path).metadata or {}
+        raw = meta.get(b"stppc")
+        return json.loads(raw) if raw else {}
+    except _READ_ERRORS as exc:
+        raise CorruptFileError(path, str(exc)) from exc
 
 
 def write_json(obj, path) -> Path:

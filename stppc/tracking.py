@@ -35,8 +35,11 @@ RECORD_NAME = "run.json"
 #: Environment variables that set a job's thread count and numba's compile cache.
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "NUMBA_NUM_THREADS", "NUMBA_CACHE_DIR")
-#: Temporary files of :mod:`stppc.io` (``.<name>.<random>.tmp``) left by a killed writer.
+#: Temporary files of :mod:`stppc.io` (``.<name>.<host>~<pid>~<random>.tmp``) left by a killed
+#: writer.
 PARTIAL_GLOB = ".*.tmp"
+#: A temporary file of another host older than this is taken for a killed writer's.
+FOREIGN_PARTIAL_AGE_S = 24 * 3600
 
 _JOB = contextvars.ContextVar("stppc_job", default=None)
 
@@ -181,10 +184,9 @@ def _warn(msg: str) -> None:
 
 
 def files_intact(out_dir, files) -> bool:
-    """True when every listed file exists and its parquet footer (or JSON) parses; a corrupt
-    file is reported by name."""
-    import pyarrow.parquet as pq
-
+    """True when every listed file exists and reads back whole: a parquet file with all its
+    page checksums (:func:`stppc.io.verify_parquet`), a JSON file parsed. A damaged file is
+    reported by name on stderr."""
     from . import io
 
     for name in files or []:
@@ -193,9 +195,12 @@ def files_intact(out_dir, files) -> bool:
             return False
         try:
             if p.suffix == ".parquet":
-                pq.read_metadata(p)
+                io.verify_parquet(p)
             elif p.suffix == ".json":
                 io.read_json(p)
+        except io.CorruptFileError as exc:
+            _warn(f"{exc}; recomputing")
+            return False
         except Exception as exc:  # noqa: BLE001 - any read failure means recompute
             _warn(f"corrupt or truncated file {p}: {exc}; recomputing")
             return False
@@ -220,17 +225,63 @@ def reusable(out_dir, cfg: dict, force: bool = False) -> dict | None:
 
 
 def remove_partial(out_dir) -> list[Path]:
-    """Delete the temporary files a killed writer left in ``out_dir`` (never a finished file:
-    :mod:`stppc.io` renames a temporary file onto its name only once it is complete).
-    Returns the removed paths."""
+    """Delete the temporary files a killed writer left in ``out_dir``: never a finished file
+    (:mod:`stppc.io` renames a temporary file onto its name only once it is complete), never
+    the temporary file of a write still in progress in another process of this host, nor one
+    of another host younger than :data:`FOREIGN_PARTIAL_AGE_S`. Returns the removed paths."""
+    from . import io
+
     out = Path(out_dir)
     removed = []
-    if out.is_dir():
-        for p in out.glob(PARTIAL_GLOB):
-            if p.is_file():
-                p.unlink(missing_ok=True)
-                removed.append(p)
+    if not out.is_dir():
+        return removed
+    for p in out.glob(PARTIAL_GLOB):
+        if not p.is_file():
+            continue
+        who = io.tmp_writer(p)
+        if who is not None and io.writer_alive(p):
+            if who[0] == io.host_name():
+                continue  # a write in progress
+            try:
+                if time.time() - p.stat().st_mtime < FOREIGN_PARTIAL_AGE_S:
+                    continue
+            except FileNotFoundError:
+                continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
     return removed
+
+
+@contextmanager
+def run_lock(out_dir):
+    """Hold an exclusive lock on the run directory ``out_dir`` for the block: ``flock`` on the
+    directory itself, released when the block ends or the process dies (SIGKILL included). A
+    second process (another sweep writing the same job directory) waits, then finds the run
+    finished and reuses it, so a job is computed once. Directories created for the lock are
+    removed again when the block leaves them empty (bad input writes nothing). Where the file
+    system has no such locks, the block runs unlocked."""
+    import fcntl
+
+    out = Path(out_dir).absolute()
+    created = [d for d in [out, *out.parents] if not d.exists()]
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            _warn(f"{out} is being computed by another process; waiting for it")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield
+    finally:
+        os.close(fd)
+        for d in created:  # deepest first
+            try:
+                d.rmdir()
+            except OSError:
+                break
 
 
 @contextmanager
