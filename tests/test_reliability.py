@@ -1,0 +1,370 @@
+"""Reliability of the pipeline as users run it: numerical faults and failing jobs inside a
+sweep, a sweep killed in the middle of writing a table, damaged tables in a results directory,
+determinism of the metrics and claims tables, and two sweeps writing the same results at once.
+
+Related tests elsewhere: test_launchers.py kills a joblib sweep with SIGKILL at a random moment
+between jobs and resumes it; test_determinism.py repeats one simulation in one process;
+test_bad_input.py covers invalid configurations.
+"""
+
+import hashlib
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from stppc import ablation, catalog, comparison, io, metrics, stages, tracking
+from stppc.scenario import build_problem
+from stppc.simulate import run_rk4
+from tests.conftest import compose_plain
+from tests.stage_configs import compose_stage
+
+ROOT = Path(__file__).resolve().parent.parent
+SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
+TERMINAL = set(tracking.TERMINAL_STATUSES)
+
+
+def _env(**extra):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("HYDRA_FULL_ERROR", "STPPC_PROGRESS", "CI")}
+    env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
+    env.update(extra)
+    return env
+
+
+def _cmd(module, *args):
+    return [sys.executable, "-m", module, *args]
+
+
+def _run(module, *args, **env):
+    return subprocess.run(_cmd(module, *args), cwd=ROOT, capture_output=True, text=True,
+                          env=_env(**env), timeout=600, check=False)
+
+
+def _digest(path):
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _final_parquets(root):
+    """Every parquet file under ``root`` at its final name (not a temporary file)."""
+    return [p for p in Path(root).rglob("*.parquet") if p.is_file()]
+
+
+def _assert_all_intact(root):
+    for p in _final_parquets(root):
+        io.verify_parquet(p)  # raises CorruptFileError on a truncated or damaged file
+    for p in Path(root).rglob(tracking.RECORD_NAME):
+        io.read_json(p)
+
+
+# ------------------------------------------------------------------ numerical faults
+#: One sweep of four ablation jobs: ok, diverged (observer gain 3000 above RK4's stability
+#: limit 2.785 / dt), singular (no auxiliary system under the limits) and one whose results
+#: cannot be written (a directory squats on its metrics.parquet): an unexpected I/O error.
+FAULT_SWEEP = ["aux=on,off", "controller.k_d=[30,50],[30,3000]", "saturation.u_min=-20",
+               "saturation.u_max=17.5", "solver.t_end=5", "solver.sample_dt=0.01",
+               ("hydra.job.config.override_dirname.exclude_keys=[out_dir,force,solver.t_end,"
+                "solver.sample_dt,saturation.u_min,saturation.u_max]")]
+FAULT_JOBS = {"aux=on,controller.k_d=[30,50]": "ok",
+              "aux=on,controller.k_d=[30,3000]": "diverged",
+              "aux=off,controller.k_d=[30,50]": "singular",
+              "aux=off,controller.k_d=[30,3000]": "failed"}
+
+
+@pytest.fixture(scope="module")
+def fault_sweep(tmp_path_factory):
+    sweep = tmp_path_factory.mktemp("faults") / "sweep"
+    squat = sweep / "aux=off,controller.k_d=[30,3000]" / "metrics.parquet"
+    squat.mkdir(parents=True)
+    p = _run("pipelines.ablate", "-m", *FAULT_SWEEP, f"hydra.sweep.dir={sweep}")
+    return sweep, p
+
+
+def test_faults_are_recorded_and_do_not_stop_the_sweep(fault_sweep):
+    sweep, p = fault_sweep
+    assert p.returncode == 1, p.stdout + p.stderr  # one job failed: the sweep says so
+    assert "IsADirectoryError" in p.stderr
+    recs = {d.name: io.read_json(d / "run.json") for d in catalog.record_dirs(sweep)}
+    assert {k: r["status"] for k, r in recs.items()} == FAULT_JOBS
+    # the sweep's own catalog and summary line, written although Hydra skips on_multirun_end
+    cat = catalog.load(sweep / "catalog.parquet")
+    assert sorted(cat["status"]) == sorted(FAULT_JOBS.values())
+    assert re.search(r"sweep .*: 4 runs \(.*1 failed.*\); 4 computed, 0 reused", p.stdout)
+    failed = recs["aux=off,controller.k_d=[30,3000]"]
+    assert failed["error"].startswith("IsADirectoryError") and "Traceback" in failed["traceback"]
+
+    for name, status in [("aux=off,controller.k_d=[30,50]", "singular"),
+                         ("aux=on,controller.k_d=[30,3000]", "diverged")]:
+        rec, traj = recs[name], io.read_parquet(sweep / name / "trajectories.parquet")
+        assert rec["event_agent"] in (1, 2, 3) and 0 < rec["event_time"] < 5
+        if status == "singular":
+            assert rec["singularity_time"] == rec["event_time"]
+        # the samples up to the event, all finite, one row per agent and sample
+        assert traj["t"].max() <= rec["event_time"] and len(traj) == 3 * rec["n_samples"]
+        assert np.isfinite(traj.drop(columns=["run"]).to_numpy(float)).all()
+        assert io.read_parquet(sweep / name / "metrics.parquet")["value"].notna().any()
+
+
+def test_failed_sweep_aggregates_the_other_jobs_and_reports_the_failure(fault_sweep):
+    sweep, _ = fault_sweep
+    p = _run("stppc.ablation", "aggregate", str(sweep))
+    assert p.returncode == 0, p.stderr
+    assert re.search(r"ablation: 4 jobs \(.*1 failed.*\)", p.stdout), p.stdout
+    summary = io.read_parquet(sweep / ablation.SUMMARY_NAME)
+    assert summary.drop_duplicates("job").set_index("job")["status"].to_dict() == FAULT_JOBS
+    completed = summary[summary.metric == "completed"].set_index("job")["value"].to_dict()
+    assert completed == {j: float(s == "ok") for j, s in FAULT_JOBS.items()}
+    rows = summary.groupby("job").size()
+    assert rows["aux=off,controller.k_d=[30,3000]"] == 1  # the failed job: no metrics read
+    others = rows.drop("aux=off,controller.k_d=[30,3000]")
+    assert others.nunique() == 1 and others.iloc[0] > 10  # the others: every metric
+    events = summary.drop_duplicates("job").set_index("job")["event_time"]
+    assert events[["aux=on,controller.k_d=[30,3000]", "aux=off,controller.k_d=[30,50]"]].gt(
+        0).all()
+
+
+def test_bad_input_in_one_job_fails_that_job_only(tmp_path):
+    sweep = tmp_path / "sweep"
+    p = _run("pipelines.simulate", "-m", "saturation.u_max=20,-5,25", *SHORT,
+             f"hydra.sweep.dir={sweep}")
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert sorted(d.name for d in catalog.record_dirs(sweep)) == ["0", "2"]  # job 2 ran
+    assert not (sweep / "1").exists()  # nothing written for the bad job
+    assert "error: job 1: invalid config saturation.u_max=-5" in p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith(
+        f"error: a job of sweep {sweep} failed: invalid config saturation.u_max=-5")
+    assert "2 runs (2 ok)" in p.stdout and "1 of 3 jobs left no run record" in p.stdout
+    assert len(catalog.load(sweep / "catalog.parquet")) == 2
+
+
+# ------------------------------------------------------------------ interruption
+#: Installed as ``sitecustomize`` in the killed sweep only: the N-th parquet write puts half
+#: of the file's bytes where pyarrow was told to write, then the process SIGKILLs itself.
+KILL_HOOK = '''
+import os, signal
+_at = int(os.environ.get("STPPC_TEST_KILL_AT_PARQUET_WRITE", "0"))
+if _at:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    _write, _n = pq.write_table, [0]
+
+    def write_table(table, where, *args, **kwargs):
+        _n[0] += 1
+        if _n[0] < _at:
+            return _write(table, where, *args, **kwargs)
+        sink = pa.BufferOutputStream()
+        _write(table, sink, *args, **kwargs)
+        data = sink.getvalue().to_pybytes()
+        with open(where, "wb") as fh:
+            fh.write(data[: len(data) // 2])
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    pq.write_table = write_table
+'''
+
+
+def test_sweep_killed_while_writing_a_table_resumes_every_job_once(tmp_path):
+    sweep = tmp_path / "sweep"
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(KILL_HOOK)
+    args = ["-m", "saturation.u_max=18,20,25,30", *SHORT, f"hydra.sweep.dir={sweep}"]
+    # jobs run one after the other; the kill lands in the middle of job 2's table
+    p = _run("pipelines.simulate", *args, STPPC_TEST_KILL_AT_PARQUET_WRITE="3",
+             PYTHONPATH=os.pathsep.join([str(hook), str(ROOT)]))
+    assert p.returncode == -signal.SIGKILL, p.stdout + p.stderr
+    _assert_all_intact(sweep)  # no table at its final name is truncated
+    done = {d.name: d for d in catalog.record_dirs(sweep)}
+    assert sorted(done) == ["0", "1"]
+    assert not (sweep / "2" / "trajectories.parquet").exists()
+    partial = list(sweep.rglob(tracking.PARTIAL_GLOB))
+    assert [q.parent.name for q in partial] == ["2"]  # the half-written bytes
+    assert partial[0].stat().st_size > 0
+    before = {n: ((d / "run.json").stat().st_mtime_ns, _digest(d / "trajectories.parquet"))
+              for n, d in done.items()}
+
+    resumed = _run("pipelines.simulate", *args)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert resumed.stdout.count("(reused)") == 2 and "2 computed, 2 reused" in resumed.stdout
+    recs = {d.name: d for d in catalog.record_dirs(sweep)}
+    assert sorted(recs) == ["0", "1", "2", "3"]
+    assert {n: ((recs[n] / "run.json").stat().st_mtime_ns,
+                _digest(recs[n] / "trajectories.parquet")) for n in before} == before
+    assert not list(sweep.rglob(tracking.PARTIAL_GLOB))  # the killed write's leftover is gone
+    _assert_all_intact(sweep)
+    cat = catalog.load(sweep / "catalog.parquet")
+    assert len(cat) == 4 and sorted(cat["job_num"]) == [0, 1, 2, 3]
+    assert cat["config_hash"].is_unique and set(cat["status"]) <= TERMINAL
+    for d in recs.values():  # no result lost: each table is the one its record describes
+        rec = io.read_json(d / "run.json")
+        assert io.parquet_metadata(d / "trajectories.parquet")["config_hash"] == \
+            rec["config_hash"]
+        assert len(io.read_parquet(d / "trajectories.parquet")) == 3 * rec["n_samples"]
+
+
+def test_cleanup_keeps_the_temporary_file_of_a_live_writer(tmp_path):
+    """A second process cleaning a run directory never deletes a write in progress."""
+    code = ("import sys, time; from pathlib import Path; from stppc import io; "
+            "print(io._tmp_path(Path(sys.argv[1]) / 'x.parquet'), flush=True); time.sleep(60)")
+    writer = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
+                              stdout=subprocess.PIPE, text=True, env=_env())
+    try:
+        tmp = Path(writer.stdout.readline().strip())
+        stale = tmp_path / ".y.parquet.abc123.tmp"  # a name without its writer
+        stale.write_bytes(b"PAR1")
+        assert tracking.remove_partial(tmp_path) == [stale]
+        assert tmp.is_file()
+    finally:
+        writer.kill()
+        writer.wait()
+    assert tracking.remove_partial(tmp_path) == [tmp]
+
+
+# ------------------------------------------------------------------ damaged tables
+def _truncate(data):
+    return data[: len(data) // 2]
+
+
+def _flip_in_page(data, path, column="y"):
+    """One flipped bit in the middle of the compressed data of ``column``."""
+    col = pq.read_metadata(path).row_group(0).column(
+        pq.read_schema(path).names.index(column))
+    pos = col.data_page_offset + col.total_compressed_size // 2
+    return data[:pos] + bytes([data[pos] ^ 0x10]) + data[pos + 1:]
+
+
+def _garbage_footer(data):
+    return data[:-64] + b"\x00" * 60 + data[-4:]
+
+
+DAMAGE = {"truncated": lambda d, p: _truncate(d), "bit-flip-in-page": _flip_in_page,
+          "garbage-footer": lambda d, p: _garbage_footer(d), "empty": lambda d, p: b""}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    cfg = compose_plain(SHORT)
+    out = tmp_path_factory.mktemp("finished")
+    stages.simulate_stage(cfg, out)
+    return cfg, out
+
+
+@pytest.mark.parametrize("kind", list(DAMAGE))
+def test_damaged_table_is_reported_by_name_and_recomputed_not_read(finished_run, tmp_path,
+                                                                   capsys, kind):
+    cfg, src = finished_run
+    out = tmp_path / "run"
+    out.mkdir()
+    for f in src.iterdir():
+        (out / f.name).write_bytes(f.read_bytes())
+    table = out / "trajectories.parquet"
+    good = table.read_bytes()
+    table.write_bytes(DAMAGE[kind](good, table))
+    with pytest.raises(io.CorruptFileError, match=re.escape(str(table))):
+        io.read_parquet(table)
+    capsys.readouterr()
+    rec = stages.simulate_stage(cfg, out)
+    assert not rec.get("reused")
+    err = capsys.readouterr().err
+    assert f"corrupt or truncated file {table}" in err and "recomputing" in err
+    assert table.read_bytes() == good  # recomputed, identical to the undamaged table
+
+
+def test_aggregation_reports_a_damaged_metrics_table_by_name_and_skips_it(tmp_path, capsys):
+    for name in ("aux=on", "aux=off"):
+        ablation.job_stage(compose_plain([*SHORT, name]), tmp_path / name, variant=name)
+    bad = tmp_path / "aux=off" / "metrics.parquet"
+    bad.write_bytes(_flip_in_page(bad.read_bytes(), bad, "value"))
+    capsys.readouterr()
+    summary = ablation.aggregate(tmp_path)
+    assert str(bad) in capsys.readouterr().err
+    jobs = summary.drop_duplicates("job").set_index("job")["status"].to_dict()
+    assert jobs == {"aux=on": "ok", "aux=off": "incomplete"}
+    assert set(summary[summary.job == "aux=off"]["metric"]) == {"completed"}
+
+
+# ------------------------------------------------------------------ determinism
+def test_compare_tables_are_byte_identical_across_processes_and_equal_runs_alone(tmp_path):
+    """Metrics, claims and trajectories of the compare stage (one batch of all its runs) from
+    two processes with different hash seeds, started together, are byte-identical; and each
+    run's metrics equal those of the same run simulated alone."""
+    procs = [subprocess.Popen(_cmd("pipelines.compare", f"out_dir={tmp_path / k}", *SHORT),
+                              cwd=ROOT, env=_env(PYTHONHASHSEED=str(seed)),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for k, seed in (("a", 1), ("b", 2))]
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, out + err
+    for name in ("metrics.parquet", "claims.parquet", "trajectories.parquet"):
+        assert _digest(tmp_path / "a" / name) == _digest(tmp_path / "b" / name), name
+
+    table = io.read_parquet(tmp_path / "a" / "metrics.parquet")
+    runs = comparison.plan(compose_stage("compare", SHORT))
+    assert set(table["run"]) == {r.name for r in runs} and len(runs) > 2
+    values = [table[table["run"] == r.name]["value"].reset_index(drop=True) for r in runs[:2]]
+    assert not values[0].equals(values[1])  # the comparison below can tell runs apart
+    for r in runs:
+        alone = run_rk4(build_problem(r.cfg), parallel=False)[0]
+        own = metrics.compute(alone, r.cfg, run=r.name, variant=r.variant,
+                              controller=r.controller)
+        in_batch = table[table["run"] == r.name].reset_index(drop=True)
+        assert own.astype(in_batch.dtypes).equals(in_batch), r.name
+
+
+# ------------------------------------------------------------------ concurrency
+def test_two_sweeps_writing_the_same_results_at_once_lose_and_corrupt_nothing(tmp_path):
+    """Two processes run the same ablation sweep into one directory at the same time (a
+    sweep started twice, a requeued cluster job) while a third reads every table and record
+    as they appear. Each job is computed once (the other process waits and reuses it), no
+    reader ever sees a partial file, and the results are complete."""
+    sweep = tmp_path / "sweep"
+    args = ["-m", "aux=on,off", "solver.t_end=20", "solver.sample_dt=0.001",
+            f"hydra.sweep.dir={sweep}",
+            ("hydra.job.config.override_dirname.exclude_keys=[out_dir,force,solver.t_end,"
+             "solver.sample_dt]")]
+    seen, bad, stop = set(), [], threading.Event()
+
+    def reader():
+        while not stop.is_set():
+            for p in [*_final_parquets(sweep), *sweep.rglob(tracking.RECORD_NAME)]:
+                try:
+                    (io.read_parquet if p.suffix == ".parquet" else io.read_json)(p)
+                    seen.add(p.name)
+                except FileNotFoundError:
+                    pass  # renamed away between listing and reading
+                except io.CorruptFileError as exc:
+                    bad.append(str(exc))
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=reader, daemon=True)
+    thread.start()
+    procs = [subprocess.Popen(_cmd("pipelines.ablate", *args), cwd=ROOT, env=_env(),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    stop.set()
+    thread.join()
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, out + err
+    assert not bad, bad[:3]
+    assert {"trajectories.parquet", "metrics.parquet", "run.json"} <= seen
+    lines = [ln for out, _ in outs for ln in out.splitlines() if ln.startswith("ablate: ")]
+    assert len(lines) == 4 and sum("(reused)" not in ln for ln in lines) == 2, lines
+    jobs = {d.name for d in catalog.record_dirs(sweep)}
+    assert jobs == {"aux=on", "aux=off"}
+    _assert_all_intact(sweep)
+    summary = io.read_parquet(sweep / ablation.SUMMARY_NAME)
+    assert set(summary["job"]) == jobs and not summary.duplicated(["job", "metric"]).any()
+    assert set(summary["status"]) <= TERMINAL
+    assert len(catalog.load(sweep / "catalog.parquet")) == 2
+    assert not list(sweep.rglob(tracking.PARTIAL_GLOB))
