@@ -24,7 +24,7 @@ hydra:
   run:
     dir: outputs/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: multirun/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S.%f}
     subdir: ${hydra:job.num}
   output_subdir: null
   job:

@@ -332,6 +332,9 @@ def command_line_error(exc: BaseException, args) -> str | None:
             else None
         reason = _first_line(cause) if key else _first_line(exc)
         return f"invalid override {_override_text(key, str(exc), args)}: {reason}"
+    if isinstance(exc, OmegaConfBaseException) and not _STARTED[0]:  # e.g. hydra.sweep.dir
+        key = getattr(exc, "full_key", None)
+        return f"invalid config {_override_text(key, '', args)}: {_first_line(exc)}"
     if isinstance(exc, (ValueError, TypeError)) and _raised_in_hydra(exc):
         odd = [a for a in args if "=" in a and not a.partition("=")[0].lstrip("+~")]
         return f"invalid override {' '.join(odd) or ' '.join(args)}: {exc}"

@@ -368,3 +368,23 @@ def test_two_sweeps_writing_the_same_results_at_once_lose_and_corrupt_nothing(tm
     assert set(summary["status"]) <= TERMINAL
     assert len(catalog.load(sweep / "catalog.parquet")) == 2
     assert not list(sweep.rglob(tracking.PARTIAL_GLOB))
+
+
+def test_two_different_sweeps_started_together_keep_their_own_results(tmp_path):
+    """Two sweeps with different values, started at the same moment with the default sweep
+    directory (``multirun/<stage>/<time>``), must not share job directories: with a time
+    stamp to the second they would, and the later one would overwrite the other's runs."""
+    limits = {"a": [18.0, 19.0], "b": [30.0, 31.0]}
+    env = _env(PYTHONPATH=str(ROOT))
+    procs = [subprocess.Popen(
+        _cmd("pipelines.simulate", "-m", f"saturation.u_max={v[0]},{v[1]}", *SHORT),
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for v in limits.values()]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, out + err
+    sweeps = {d.parent for d in catalog.record_dirs(tmp_path / "multirun")}
+    assert len(sweeps) == 2
+    kept = sorted(io.read_json(d / "run.json")["config"]["saturation"]["u_max"]
+                  for d in catalog.record_dirs(tmp_path / "multirun"))
+    assert kept == [18.0, 19.0, 30.0, 31.0]
