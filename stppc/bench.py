@@ -272,7 +272,7 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     rows.append(_row("paper_run", "time_per_run_parallel_kernel", t_par, "s",
                      "rk4_batch (prange) with B=1", "serial kernel", t_rk4, t_par / t_rk4,
                      N=N, n=p.order, B=1))
-    return rows, {"problem": p, "t_rk4": t_rk4}
+    return rows, {"problem": p, "t_rk4": t_rk4, "t_rk4_best": t_rk4_best}
 
 
 def bench_batch(ctx: dict, sizes: Sizes) -> list:
@@ -585,8 +585,9 @@ def bench_limit(cfg: dict, rows_so_far: list, ctx: dict, sizes: Sizes) -> list:
     for kind in ("scalar", "vector"):
         for k, v in thr[kind].items():
             rows.append(_row("limit", f"{kind}_{k}_time", v * 1e9, "ns/op", "this CPU"))
-    # engine time per agent-RHS evaluation: paper run (N = 3) and the largest N of scale_N
-    per_eval = {"paper_run N=3": ctx["t_rk4"] / (4 * _steps(p) * p.n_agents)}
+    # engine time per agent-RHS evaluation: the fastest paper run (N = 3; the least disturbed
+    # by other load) and the largest N of scale_N (CPU time)
+    per_eval = {"paper_run N=3 (fastest run)": ctx["t_rk4_best"] / (4 * _steps(p) * p.n_agents)}
     big = [r for r in rows_so_far if r["case"] == "scale_N" and r["parameter"] ==
            "cost_per_agent_step"]
     if big:
