@@ -22,7 +22,7 @@ force: false
 
 hydra:
   run:
-    dir: outputs/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S.%f}
   sweep:
     dir: multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S.%f}
     subdir: ${hydra:job.num}

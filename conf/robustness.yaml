@@ -252,7 +252,7 @@ force: false
 
 hydra:
   run:
-    dir: outputs/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S.%f}
   output_subdir: null
   job:
     chdir: false

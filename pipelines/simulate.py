@@ -12,12 +12,13 @@ import hydra
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, run_stage
-from stppc import stages
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 @guarded
 def main(cfg: DictConfig) -> dict:
+    from stppc import stages  # lazily: bad input at the CLI is reported without loading numba
+
     return run_stage("simulate", stages.simulate_stage, cfg)
 
 

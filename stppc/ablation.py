@@ -129,8 +129,9 @@ def headline(summary: pd.DataFrame, names=("completed", "singularity_time",
                                            "peak_abs_U_1", "growth_ratio_aux")) -> pd.DataFrame:
     """One line per job with a few metrics (for printing)."""
     d = summary[summary["metric"].isin(names)]
-    wide = d.pivot_table(index=["job", "status"], columns="metric", values="value",
-                         aggfunc="first", dropna=False)
+    # one row per job (a pivot_table with dropna=False would cross every job with every status)
+    wide = d.drop_duplicates(["job", "metric"]).set_index(["job", "status", "metric"])["value"]
+    wide = wide.unstack("metric")
     return wide.reindex(columns=[n for n in names if n in wide.columns]).reset_index()
 
 

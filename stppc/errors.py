@@ -9,3 +9,6 @@ class ConfigError(ValueError):
         self.value = value
         self.reason = reason
         super().__init__(f"invalid config {key}={value!r}: {reason}")
+
+    def __reduce__(self):  # picklable, so it can come back from joblib/submitit workers
+        return (type(self), (self.key, self.value, self.reason))

@@ -231,6 +231,8 @@ def build_problem(cfg: dict) -> Problem:
         _choice("solver.method", sol.get("method"), {m: m for m in IVP_METHODS})
         _num("solver.rtol", sol.get("rtol"), positive=True)
         _num("solver.atol", sol.get("atol"), positive=True)
+        if sol.get("max_step") is not None:
+            _num("solver.max_step", sol.get("max_step"), positive=True, finite=False)
     ratio = sample_dt / dt
     if sname == "rk4" and abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
         raise ConfigError("solver.sample_dt", sol.get("sample_dt"),

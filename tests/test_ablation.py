@@ -90,3 +90,17 @@ def test_standard_set_driver(tmp_path):
     assert set(summary["job"]) == expected
     cfg = io.read_json(out / "controller.aux_top=integrated" / "run.json")["config"]
     assert cfg["controller"]["aux_top"] == "integrated" and cfg["solver"]["t_end"] == 1.0
+
+
+def test_headline_has_one_row_per_job():
+    import pandas as pd
+
+    from stppc.ablation import headline
+
+    rows = []
+    for job, status in [("a", "ok"), ("b", "singular"), ("c", "diverged"), ("d", "failed")]:
+        for metric, value in [("max_abs_zeta_after_T_b", 0.1), ("singularity_time", 6.9)]:
+            rows.append({"job": job, "status": status, "metric": metric, "value": value})
+    h = headline(pd.DataFrame(rows))
+    assert list(h["job"]) == ["a", "b", "c", "d"]
+    assert list(h["status"]) == ["ok", "singular", "diverged", "failed"]

@@ -66,3 +66,17 @@ def test_bad_input_names_key_and_value(cfg, key, value, named):
 def test_good_config_builds(cfg):
     p = build_problem(cfg)
     assert (p.batch, p.n_agents, p.order) == (1, 3, 2)
+
+
+def test_solve_ivp_max_step_is_checked(cfg):
+    cfg["solver"].update(name="solve_ivp", max_step=-1.0)
+    with pytest.raises(ConfigError, match=r"solver\.max_step=-1\.0"):
+        build_problem(cfg)
+
+
+def test_config_error_survives_pickling():
+    import pickle
+
+    e = pickle.loads(pickle.dumps(ConfigError("controller.c", [1, -1], "must be > 0")))
+    assert (e.key, e.value, e.reason) == ("controller.c", [1, -1], "must be > 0")
+    assert str(e) == "invalid config controller.c=[1, -1]: must be > 0"
