@@ -78,16 +78,36 @@ def code_version() -> dict:
     return {"git_commit": commit, "git_dirty": dirty, "package_version": version}
 
 
+#: Sources that only present or look up results, never compute them: excluded from the
+#: fingerprint of the computing stages (the figures and report stages key on their own code).
+PRESENTATION_ONLY = frozenset({
+    "stppc/figures.py", "stppc/runs.py", "stppc/catalog.py", "stppc/progress.py",
+    "stppc/bench.py", "pipelines/figures.py", "pipelines/report.py", "pipelines/reproduce.py",
+})
+
+
 def code_fingerprint() -> str:
-    """Hash of the library and pipeline sources: the code version used for caching, which
+    """Hash of the library and pipeline sources that compute results (all of ``stppc/`` and
+    ``pipelines/`` but :data:`PRESENTATION_ONLY`): the code version used for caching, which
     also changes with uncommitted edits."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
+    for rel in fingerprint_files():
+        h.update(rel.encode())
+        h.update((root / rel).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def fingerprint_files() -> list[str]:
+    """Repository-relative paths of the sources :func:`code_fingerprint` hashes."""
+    root = Path(__file__).resolve().parent.parent
+    out = []
     for sub in ("stppc", "pipelines"):
         for p in sorted((root / sub).rglob("*.py")):
-            h.update(str(p.relative_to(root)).encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()[:16]
+            rel = p.relative_to(root).as_posix()
+            if rel not in PRESENTATION_ONLY:
+                out.append(rel)
+    return out
 
 
 @lru_cache(maxsize=1)

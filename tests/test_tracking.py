@@ -114,3 +114,12 @@ def test_headline_metrics_of_a_known_table():
         [0.25, 0.3, 0.3, 3 / 8, 20.0, 3.0], rtol=0, atol=1e-15)
     early = tracking.headline_metrics(table[table.t < 2], {"controller": {"T_b": 2.0}})
     assert early["max_abs_zeta_after_Tb"] is None and early["t_last"] == 1.0
+
+
+def test_fingerprint_covers_computing_code_only():
+    files = tracking.fingerprint_files()
+    for computing in ("stppc/engine.py", "stppc/controller.py", "stppc/metrics.py",
+                      "stppc/claims.py", "pipelines/simulate.py"):
+        assert computing in files
+    for presenting in tracking.PRESENTATION_ONLY:
+        assert presenting not in files
