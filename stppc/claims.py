@@ -106,20 +106,26 @@ def claim1(m: View, ctl: dict, th: Thresholds) -> Outcome:
     t_a = float(ctl["T_a"])
     enter = m.agents("t_enter_bounds")
     viol = m.agents("bound_violations")
-    ok = bool(np.all(enter <= t_a) and np.all(viol == 0))
+    # "stays inside" cannot hold for a run that met the barrier (it stopped there)
+    done = m("completed") == 1
+    ok = bool(done and np.all(enter <= t_a) and np.all(viol == 0))
     return Outcome(ok, _worst(enter), f"t_enter_bounds [s] per follower: {_per_agent(enter)}; "
-                   f"violations after T_a: {_per_agent(viol)}", t_a,
-                   f"t_enter_bounds <= T_a = {t_a:g} s and 0 violations for t >= T_a")
+                   f"violations after T_a: {_per_agent(viol)}; run {m.status()}", t_a,
+                   f"t_enter_bounds <= T_a = {t_a:g} s and 0 violations for t >= T_a, run "
+                   "completed")
 
 
 def claim2(m: View, ctl: dict, th: Thresholds) -> Outcome:
     f_inf = float(ctl["F_inf"])
     peak = m.agents("max_abs_zeta_after_T_b")
     settle = m.agents("settling_time")
-    ok = bool(np.all(peak <= f_inf))
+    done = m("completed") == 1  # "stays in a small stable range" needs the whole horizon
+    ok = bool(done and np.all(peak <= f_inf))
     return Outcome(ok, _worst(peak), f"max |zeta| after T_b per follower: {_per_agent(peak)}; "
-                   f"settling time into |zeta| <= F_inf [s]: {_per_agent(settle)}", f_inf,
-                   f"max |zeta| <= F_inf = {f_inf:g} for t >= T_b = {float(ctl['T_b']):g} s")
+                   f"settling time into |zeta| <= F_inf [s]: {_per_agent(settle)}; run "
+                   f"{m.status()}", f_inf,
+                   f"max |zeta| <= F_inf = {f_inf:g} for t >= T_b = {float(ctl['T_b']):g} s, "
+                   "run completed")
 
 
 def claim3(m: View, ctl: dict, th: Thresholds, agent: int = 1) -> Outcome:

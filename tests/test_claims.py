@@ -121,3 +121,13 @@ def test_thresholds_from_dict_and_defaults():
     d = claims.Thresholds()
     assert d.saturation_times == [7.0, 12.0] and d.time_tolerance_s == 1.0
     assert copy.deepcopy(d) == d
+
+
+def test_claims_1_and_2_need_a_completed_run(comp, compare_cfg):
+    stopped = with_value(comp.metrics, "stppc", "completed", 0.0)
+    for run in stopped["run"].unique():
+        stopped = with_value(stopped, run, "max_abs_zeta_after_T_b", 0.01, agents=[1, 2, 3])
+    led = ledger(comp, compare_cfg, stopped)
+    assert led.loc[1, "verdict"] == "not reproduced"
+    assert led.loc[2, "verdict"] == "not reproduced"
+    assert ledger(comp, compare_cfg).loc[1, "verdict"] != "not reproduced"
