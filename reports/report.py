@@ -380,8 +380,8 @@ else:
         f"From `{RB.name}/`: **{n_pts} design points** (seed and size in the run record; config hash "
         f"`{rec.get('config_hash', '?')[:12]}`). *fraction* is the share of points where the "
         "claim holds, with its 95 % interval. For the baseline, a run that stopped at the "
-        "barrier is judged on its samples before the stop, which flatters it on claims 1, 2, 5 "
-        "and 6; *holds and completed* counts the points where the claim holds and the run "
+        "barrier fails claims 1, 2 and 7 and is judged on its samples before the stop for "
+        "claims 5 and 6; *holds and completed* counts the points where the claim holds and the run "
         "reached t_end."))
     tab = rob.copy()
     tab["fraction [95 % CI]"] = [f"{f:.3f} [{lo:.3f}, {hi:.3f}]" for f, lo, hi in
