@@ -46,9 +46,8 @@ def _key(override: str) -> str:
 def standard_set(cfg: dict, out_dir, overrides=None) -> dict:
     """Run :data:`stppc.ablation.STANDARD_SET` into ``out_dir`` (one Hydra multirun per
     entry, this process's other overrides passed on), aggregate, write ``run.json``."""
-    cached = tracking.reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    cached = tracking.reused_record(out_dir, cfg)
     if cached is not None:
-        cached["reused"] = True
         return cached
     build_problem(cfg)  # bad input stops here, before any job
     timer = tracking.Timer()

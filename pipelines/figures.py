@@ -130,20 +130,6 @@ def cached_record(record_path, key: str, force: bool = False) -> dict | None:
     return rec
 
 
-def write_bytes(data: bytes, path) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = io._tmp_path(path)
-    try:
-        tmp.write_bytes(data)
-        io._fsync_replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
-
-
 # --------------------------------------------------------------------------- the stage
 
 def validate(cfg: dict) -> None:
@@ -286,7 +272,7 @@ def figures_stage(cfg: dict) -> dict:
     files = []
     for name, fig in figs.items():
         for fmt in cfg["formats"]:
-            write_bytes(render(fig, fmt, dpi=cfg["dpi"]), out / f"{name}.{fmt}")
+            io.write_bytes(render(fig, fmt, dpi=cfg["dpi"]), out / f"{name}.{fmt}")
             files.append(f"{name}.{fmt}")
     for stale in set(previous.get("files") or []) - set(files):
         (out / stale).unlink(missing_ok=True)

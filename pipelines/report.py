@@ -22,7 +22,7 @@ import hydra
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, plain
-from pipelines.figures import ROOT, cached_record, file_digest, stage_key, write_bytes
+from pipelines.figures import ROOT, cached_record, file_digest, stage_key
 from stppc import io, tracking
 from stppc.errors import ConfigError
 
@@ -125,7 +125,7 @@ def report_stage(cfg: dict) -> dict:
         return {**cached, "reused": True}
     timer = tracking.Timer()
     out = Path(cfg["out"])
-    write_bytes(build_html(cfg).encode(), out)
+    io.write_bytes(build_html(cfg).encode(), out)
     rec = {"stage": "report", "key": key, "status": "ok", "files": [out.name],
            "inputs": {k: file_digest(p) for k, p in found.items() if p.is_file()},
            "notebook": str(cfg["notebook"]),

@@ -52,9 +52,8 @@ def job_stage(cfg: dict, out_dir, overrides=None, variant: str | None = None) ->
     variant : str, optional
         Label of the job (the sweep's override string); default ``"default"``.
     """
-    cached = tracking.reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    cached = tracking.reused_record(out_dir, cfg)
     if cached is not None:
-        cached["reused"] = True
         return cached
     variant = variant or DEFAULT_VARIANT
     timer = tracking.Timer()

@@ -195,9 +195,8 @@ def trajectories(comp: Comparison) -> pd.DataFrame:
 def compare_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run the comparison and write its tables and ``run.json`` into ``out_dir``; a finished
     identical run there is reused (``force=true`` recomputes)."""
-    cached = tracking.reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    cached = tracking.reused_record(out_dir, cfg)
     if cached is not None:
-        cached["reused"] = True
         return cached
     timer = tracking.Timer()
     comp = compute(cfg)

@@ -141,20 +141,24 @@ def parquet_metadata(path) -> dict:
         raise CorruptFileError(path, str(exc)) from exc
 
 
-def write_json(obj, path) -> Path:
-    """Write ``obj`` as pretty, key-sorted JSON, atomically."""
+def write_bytes(data: bytes, path) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_path(path)
     try:
-        with open(tmp, "w") as fh:
-            json.dump(obj, fh, indent=2, sort_keys=True, default=_json_default)
-            fh.write("\n")
+        tmp.write_bytes(data)
         _fsync_replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def write_json(obj, path) -> Path:
+    """Write ``obj`` as pretty, key-sorted JSON, atomically."""
+    text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
+    return write_bytes(text.encode(), path)
 
 
 def read_json(path) -> dict:

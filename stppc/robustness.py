@@ -1047,9 +1047,8 @@ def robustness_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run the robustness analysis and write ``samples.parquet``, ``robustness.parquet``,
     ``sensitivity.parquet``, ``calibration.parquet`` and ``run.json`` (last) into
     ``out_dir``; a finished identical run there is reused (``force=true`` recomputes)."""
-    cached = tracking.reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    cached = tracking.reused_record(out_dir, cfg)
     if cached is not None:
-        cached["reused"] = True
         return cached
     timer = tracking.Timer()
     rob = compute(cfg)

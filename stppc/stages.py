@@ -28,9 +28,8 @@ def simulate_stage(cfg: dict, out_dir, overrides=None) -> dict:
 
     A finished run with the same config hash and code fingerprint in ``out_dir`` is reused
     (``force=true`` recomputes)."""
-    cached = tracking.reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    cached = tracking.reused_record(out_dir, cfg)
     if cached is not None:
-        cached["reused"] = True
         return cached
     timer = tracking.Timer()
     result = run_one(cfg)

@@ -244,6 +244,15 @@ def reusable(out_dir, cfg: dict, force: bool = False) -> dict | None:
     return rec
 
 
+def reused_record(out_dir, cfg: dict) -> dict | None:
+    """The opening of every computing stage: the finished record of ``out_dir`` marked
+    ``reused`` when :func:`reusable` (honouring the config's ``force``), else None."""
+    rec = reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    if rec is not None:
+        rec["reused"] = True
+    return rec
+
+
 def remove_partial(out_dir) -> list[Path]:
     """Delete the temporary files a killed writer left in ``out_dir``: never a finished file
     (:mod:`stppc.io` renames a temporary file onto its name only once it is complete), never
