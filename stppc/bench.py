@@ -218,10 +218,11 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     out = np.zeros((n_steps + 1, p.n_agents, n_channels(p.order)))
     status = np.zeros((1, NST))
 
+    serial_kernel = engine.rk4_kernels(p.order)[1]
+
     def kernel():
-        engine.rk4_batch_serial(0.0, p.dt, n_steps, 1, p.gains, p.agent, p.scen, p.flags,
-                                p.dist, p.indptr, p.indices, p.weights, p.pins, out[None],
-                                status)
+        serial_kernel(0.0, p.dt, n_steps, 1, p.gains, p.agent, p.scen, p.flags, p.dist,
+                      p.indptr, p.indices, p.weights, p.pins, out[None], status)
 
     t_kernel = np.median(_timed(kernel, sizes.repeats, clock=time.thread_time))
     with PeakMemory() as mem:
@@ -460,7 +461,7 @@ def count_operations(p: Problem, t: float = 1.0, b: int = 0) -> dict:
     dX = cv(np.zeros_like(X))
     rhs(Counted(t), tt, shared, cv(X[None]), 0, cv(X[None, :, 0].copy()), 0, dX, dX, -1, 0.0,
         cv(np.zeros((1, 1, 1))), 0, False, cv(gains), cv(agent), cv(scen), flags, cv(dist),
-        indptr, indices, cv(weights), cv(pins), *work)
+        indptr, indices, cv(weights), cv(pins), *work, n)
     per_agent = {k: v / N for k, v in Counted.tally.items()}
     keys = ("add", "mul", "div", "pow", "sin", "exp")
     return {"per_agent": {k: per_agent.get(k, 0.0) for k in keys},

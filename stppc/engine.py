@@ -21,6 +21,7 @@ trajectories are bit-identical to it (tests/test_engine_kernel.py).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -166,10 +167,11 @@ def time_terms(t, agent, scen, flags, dist, shared, tt):
 
 @njit(inline='always', **KERNEL_OPTIONS)
 def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, gains, agent,
-         scen, flags, dist, indptr, indices, weights, pins, Q, alpha, dhat, wdot):
+         scen, flags, dist, indptr, indices, weights, pins, Q, alpha, dhat, wdot, n):
     """Right-hand side at the state ``Y[ys]`` (N, S) with the time-only terms ``tt`` given
     (see :func:`closed_loop_rhs`); slopes into ``dX``, observation channels (when
-    ``want_obs``) into ``out[ns]``.
+    ``want_obs``) into ``out[ns]``. ``n`` is the system order (``gains.shape[1]``), passed in
+    so that a caller compiled for one order makes it a constant (:func:`rk4_kernels`).
 
     One pass over the agents. The neighbour sums read the y of every agent from ``yv[yc]``
     (equal to ``Y[ys, :, 0]``); everything else reads only the agent's own row, so the RK4 stage
@@ -187,7 +189,6 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
     """
     N = Y.shape[1]
     S = Y.shape[2]
-    n = gains.shape[1]
     ctrl = flags[F_CTRL]
     obs_on = flags[F_OBS] != 0
     aux_on = flags[F_AUX] != 0
@@ -435,7 +436,7 @@ def closed_loop_rhs(t, X, dX, obs, want_obs, gains, agent, scen, flags, dist,
     m, a, _ = _rhs(t, tt, shared, X.reshape((1, N, S)), 0, yv, 0, dX, dX, -1, 0.0,
                    obs.reshape((1,) + obs.shape), 0, want_obs, gains, agent, scen, flags, dist,
                    indptr, indices, weights, pins, scratch[0], scratch[1], scratch[2],
-                   scratch[3])
+                   scratch[3], n)
     return m, a
 
 
@@ -479,18 +480,19 @@ def _stop(status, m, a, t):
     status[ST_AGENT] = a
 
 
-@njit(**KERNEL_OPTIONS)
+@njit(inline='always', **KERNEL_OPTIONS)
 def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
-                  indptr, indices, weights, pins, out, status):
+                  indptr, indices, weights, pins, out, status, n):
     """Fixed-step classical RK4 of one parameter set, sampling every ``stride`` steps into
     ``out`` (n_samples, N, C). Stops at a barrier crossing (any stage; status 1 ``singular``)
-    or a non-finite state (status 2 ``diverged``), keeping the samples before it.
+    or a non-finite state (status 2 ``diverged``), keeping the samples before it. ``n`` is
+    the system order (``gains.shape[1]``); it is inlined into the kernels of
+    :func:`rk4_kernels`, which make it a compile-time constant.
 
     The four stages share one inlined call of the right-hand side, which also does each
     agent's stage update (:func:`_rhs`); samples are written straight into ``out`` at the first
     stage of every ``stride``-th step."""
     N, S = X0.shape
-    n = gains.shape[1]
     Y = np.empty((2, N, S))  # Y[0]: the state X, Y[1]: the stage state
     Y[0] = X0
     K = np.empty((N, S))
@@ -533,7 +535,7 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
             m, a, bad = _rhs(ts, tt, shared, Y, 0 if stage == 0 else 1, yv, yc, K, KS,
                              -1 if last else stage, h_upd, out, ns, want and stage == 0,
                              gains, agent, scen, flags, dist, indptr, indices, weights, pins,
-                             Q, alpha, dhat, wdot)
+                             Q, alpha, dhat, wdot, n)
             yc = 1 - yc
             if not (m > 0.0):
                 _stop(status, m, a, ts)
@@ -555,29 +557,56 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
     status[ST_NSAMP] = ns
 
 
-@njit(parallel=True, **KERNEL_OPTIONS)
-def rk4_batch(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
-              indptr, indices, weights, pins, out, status):
-    """Batched RK4: parameter set b uses ``gains[b]``, ``agent[b]``, ... and writes
-    ``out[b]`` and ``status[b]``. Parallel over the batch (numba prange)."""
-    B = gains.shape[0]
-    for b in prange(B):
-        X0 = initial_state(gains[b], agent[b], scen[b], flags[b], dist[b],
-                           indptr[b], indices[b], weights[b], pins[b], t0)
-        rk4_integrate(X0, t0, dt, n_steps, stride, gains[b], agent[b], scen[b], flags[b],
-                      dist[b], indptr[b], indices[b], weights[b], pins[b], out[b], status[b])
+@functools.lru_cache(maxsize=None)
+def rk4_kernels(n: int):
+    """The batched RK4 kernels compiled for system order ``n``.
+
+    The order is a constant of the compiled code (a closure variable, which numba's cache keys
+    on), so the loops over the levels j = 1..n of :func:`_rhs` unroll and its small work
+    arrays stay in registers; this halves the cost of a paper run against the same kernel with
+    a run-time order (``make bench``). Each order compiles once and is cached on disk.
+
+    Parameters
+    ----------
+    n : int
+        System order (``gains.shape[1]``).
+
+    Returns
+    -------
+    rk4_batch, rk4_batch_serial : numba dispatchers
+        ``f(t0, dt, n_steps, stride, gains, agent, scen, flags, dist, indptr, indices,
+        weights, pins, out, status)``: parameter set b uses ``gains[b]``, ``agent[b]``, ...
+        and writes ``out[b]`` and ``status[b]``; ``rk4_batch`` runs the batch in parallel
+        (numba prange), ``rk4_batch_serial`` on one thread (the reference for the parallel
+        speed-up).
+    """
+    order = int(n)
+
+    @njit(parallel=True, **KERNEL_OPTIONS)
+    def rk4_batch(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
+                  indptr, indices, weights, pins, out, status):
+        for b in prange(gains.shape[0]):
+            _run_member(b, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
+                        indptr, indices, weights, pins, out, status, order)
+
+    @njit(**KERNEL_OPTIONS)
+    def rk4_batch_serial(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
+                         indptr, indices, weights, pins, out, status):
+        for b in range(gains.shape[0]):
+            _run_member(b, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
+                        indptr, indices, weights, pins, out, status, order)
+
+    return rk4_batch, rk4_batch_serial
 
 
-@njit(**KERNEL_OPTIONS)
-def rk4_batch_serial(t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
-                     indptr, indices, weights, pins, out, status):
-    """Same as :func:`rk4_batch` on one thread (reference for the parallel speed-up)."""
-    B = gains.shape[0]
-    for b in range(B):
-        X0 = initial_state(gains[b], agent[b], scen[b], flags[b], dist[b],
-                           indptr[b], indices[b], weights[b], pins[b], t0)
-        rk4_integrate(X0, t0, dt, n_steps, stride, gains[b], agent[b], scen[b], flags[b],
-                      dist[b], indptr[b], indices[b], weights[b], pins[b], out[b], status[b])
+@njit(inline='always', **KERNEL_OPTIONS)
+def _run_member(b, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
+                indptr, indices, weights, pins, out, status, n):
+    """Initial state and RK4 run of batch member b (inlined into :func:`rk4_kernels`)."""
+    X0 = initial_state(gains[b], agent[b], scen[b], flags[b], dist[b],
+                       indptr[b], indices[b], weights[b], pins[b], t0)
+    rk4_integrate(X0, t0, dt, n_steps, stride, gains[b], agent[b], scen[b], flags[b],
+                  dist[b], indptr[b], indices[b], weights[b], pins[b], out[b], status[b], n)
 
 
 @njit(**KERNEL_OPTIONS)

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy.integrate import solve_ivp
 
-from .engine import initial_state, observe_flat, rhs_flat, rk4_batch, rk4_batch_serial
+from .engine import initial_state, observe_flat, rhs_flat, rk4_kernels
 from .layout import (ST_AGENT, ST_CODE, ST_NSAMP, ST_TIME, STATUS_NAMES, NST, channel_names,
                      n_channels)
 from .scenario import Problem
@@ -59,9 +59,10 @@ def run_rk4(problem: Problem, parallel: bool = True) -> list[Result]:
     """Integrate every member of the batch with the compiled fixed-step RK4 kernel."""
     n_steps, stride, n_samples = _steps(problem)
     B, N = problem.batch, problem.n_agents
-    out = np.zeros((B, n_samples, N, n_channels(problem.order)))
+    # every sample up to a stop is written by the kernel and only those are read (_status)
+    out = np.empty((B, n_samples, N, n_channels(problem.order)))
     status = np.zeros((B, NST))
-    kern = rk4_batch if parallel else rk4_batch_serial
+    kern = rk4_kernels(problem.order)[0 if parallel else 1]
     kern(0.0, problem.dt, n_steps, stride, problem.gains, problem.agent, problem.scen,
          problem.flags, problem.dist, problem.indptr, problem.indices, problem.weights,
          problem.pins, out, status)
