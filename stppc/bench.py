@@ -18,6 +18,8 @@ reference measured in the same process:
   scalar and vector throughput for those operations, and the engine's time as a multiple of the
   resulting lower bounds.
 * peak memory (``peak_rss``: growth of the process's peak resident set over the case) of each.
+* ``target``: each target of issues 2 and 6 (:data:`TARGETS`) against the measured figure,
+  ``value`` 1 when it holds and 0 when not (computed here, printed after the table).
 
 Tidy output: one row per figure with ``case, parameter, setting, value, unit, reference,
 reference_value, ratio`` and the descriptors ``B, threads, N, n``.
@@ -50,6 +52,27 @@ from .simulate import run_rk4
 
 COLUMNS = ["case", "parameter", "setting", "value", "unit", "reference", "reference_value",
            "ratio", "B", "threads", "N", "n"]
+
+#: Ratio to LSODA that issue 2 asks of the paper run (used by the ``limit`` case as well).
+LSODA_RATIO_TARGET = 60.0
+
+#: Targets of the issues on this 2-core machine: (label, case, parameter, descriptors of the
+#: row, column judged, comparison, bound). Scale rows are judged at their largest N or n.
+TARGETS = [
+    ("issue 2: paper run <= 40 ms", "paper_run", "time_per_run", {}, "value", "<=", 0.040),
+    ("issue 2: paper run >= 60x LSODA", "paper_run", "time_per_run", {}, "ratio", ">=",
+     LSODA_RATIO_TARGET),
+    ("issue 2: batch of 256 >= 3,000 runs/min", "batch", "throughput", {"B": 256, "threads": 2},
+     "value", ">=", 3000.0),
+    ("issue 6: paper run <= 20 ms", "paper_run", "time_per_run", {}, "value", "<=", 0.020),
+    ("issue 6: paper run >= 100x LSODA", "paper_run", "time_per_run", {}, "ratio", ">=", 100.0),
+    ("issue 6: batch of 4096 >= 10,000 runs/min (2 cores)", "batch", "throughput",
+     {"B": 4096, "threads": 2}, "value", ">=", 10000.0),
+    ("issue 6: cost per agent-step at the largest N <= 1.5x N=30", "scale_N",
+     "cost_per_agent_step", {"N": "max"}, "ratio", "<=", 1.5),
+    ("issue 6: cost per agent-step at most linear in n", "scale_n",
+     "cost_per_agent_step_per_order", {"n": "max"}, "ratio", "<=", 1.0),
+]
 
 
 @dataclass
@@ -273,7 +296,7 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     rows.append(_row("paper_run", "time_per_run_parallel_kernel", t_par, "s",
                      "rk4_batch (prange) with B=1", "serial kernel", t_rk4, t_par / t_rk4,
                      N=N, n=p.order, B=1))
-    return rows, {"problem": p, "t_rk4": t_rk4, "t_rk4_best": t_rk4_best}
+    return rows, {"problem": p, "t_rk4": t_rk4, "t_rk4_best": t_rk4_best, "t_lsoda": t_lsoda}
 
 
 def bench_batch(ctx: dict, sizes: Sizes) -> list:
@@ -600,9 +623,17 @@ def bench_limit(cfg: dict, rows_so_far: list, ctx: dict, sizes: Sizes) -> list:
         time_bound = lower_bound(ops["per_time"], thr[kind])
         for label, t_eval in per_eval.items():
             N = n_agents if label.startswith("paper") else float(label.split("N=")[1])
-            bound = agent_bound + time_bound * 0.75 / N  # 3 time evaluations per 4 stages
+            bound = agent_bound + time_bound * 0.5 / N  # 2 time evaluations per 4 stages
             rows.append(_row("limit", f"engine_vs_{kind}_bound", t_eval * 1e9, "ns/agent-RHS",
                              label, f"{kind} lower bound", bound * 1e9, t_eval / bound, N=N))
+        # the whole paper run at this bound against the time the LSODA-ratio target allows
+        steps = _steps(p)
+        run_bound = 4 * steps * n_agents * agent_bound + 2 * steps * time_bound
+        allowed = ctx["t_lsoda"] / LSODA_RATIO_TARGET
+        rows.append(_row("limit", f"paper_run_{kind}_bound", run_bound, "s",
+                         f"{4 * steps * n_agents} agent-RHS + {2 * steps} time-term evaluations",
+                         f"LSODA time / {LSODA_RATIO_TARGET:g} (target)", allowed,
+                         run_bound / allowed, N=n_agents, n=p.order))
     return rows
 
 
@@ -636,7 +667,26 @@ def run_benchmarks(cfg: dict, sizes: Sizes | None = None, progress=print) -> pd.
     rows.append(_row("context", "peak_rss_tracks_live_arrays", float(mmap_ok), "bool",
                      "glibc mallopt(M_MMAP_THRESHOLD) set"))
     rows.append(_row("context", "bench_wall_time", time.perf_counter() - t0, "s"))
-    return pd.DataFrame(rows, columns=COLUMNS)
+    df = pd.DataFrame(rows, columns=COLUMNS)
+    return pd.concat([df, target_rows(df)], ignore_index=True)
+
+
+def target_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """One ``target`` row per entry of :data:`TARGETS` whose measured row is in ``df``: the
+    measured figure in ``reference_value``, the comparison in ``setting``, and ``value`` 1.0
+    when the target holds, 0.0 when it does not."""
+    out = []
+    for label, case, parameter, desc, column, op, bound in TARGETS:
+        sel = df[(df["case"] == case) & (df["parameter"] == parameter)]
+        for key, want in desc.items():
+            sel = sel[sel[key] == (sel[key].max() if want == "max" else want)]
+        if sel.empty:
+            continue
+        measured = float(sel[column].iloc[0])
+        holds = measured <= bound if op == "<=" else measured >= bound
+        out.append(_row("target", label, float(holds), "bool", f"{column} {op} {bound:g}",
+                        f"{case}/{parameter} {column}", measured, math.nan))
+    return pd.DataFrame(out, columns=COLUMNS)
 
 
 def format_table(df: pd.DataFrame) -> str:
@@ -716,7 +766,12 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     sizes = Sizes.tiny() if a.tiny else Sizes()
     df = run_benchmarks(_paper_config(), sizes, progress=lambda s: print(s, file=sys.stderr))
-    print(format_table(df))
+    print(format_table(df[df["case"] != "target"]))
+    targets = df[df["case"] == "target"]
+    print("\ntargets:")
+    for r in targets.itertuples():
+        print(f"  {'MET    ' if r.value else 'NOT MET'} {r.parameter}: {r.reference_value:.4g}"
+              f" ({r.setting})")
     io.write_parquet(df, a.out, metadata={"sizes": sizes.__dict__})
     print(f"wrote {a.out}", file=sys.stderr)
     return 0

@@ -6,8 +6,9 @@ controller, baseline); :func:`closed_loop_rhs` only wires them together for all 
 
 Work that depends on t only (leader y_0, shift T(t), bound F(t) when F_0 and F_inf are the same
 for every agent, disturbances that are the same for every agent) is evaluated once per distinct
-time by :func:`time_terms` and shared by all agents; the RK4 integrator evaluates it three times
-per step (at t_k, at t_k + dt/2 for stages 2 and 3, and at t_k + dt).
+time by :func:`time_terms` and shared by all agents; the RK4 integrator evaluates it twice per
+step (at t_k + dt/2 for stages 2 and 3, and at t_{k+1} = t_0 + (k+1) dt for stage 4, whose
+terms are those of the next step's stage 1).
 
 Kernel functions are compiled with ``error_model="numpy"`` (a division by zero gives inf/nan,
 which the integrator records as ``singular`` or ``diverged``, instead of raising inside the
@@ -528,9 +529,10 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
             elif stage == 2:
                 h_upd = dt
             else:
-                ts = t + dt
+                ts = t0 + (step + 1) * dt  # t_{k+1}, the next step's t to the last bit
                 h_upd = c
-            if stage != 2:  # stages 2 and 3 share t + dt/2
+            # stages 2 and 3 share t_k + dt/2; stage 4's t_{k+1} terms serve the next stage 1
+            if stage == 1 or stage == 3 or (stage == 0 and step == 0):
                 time_terms(ts, agent, scen, flags, dist, shared, tt)
             m, a, bad = _rhs(ts, tt, shared, Y, 0 if stage == 0 else 1, yv, yc, K, KS,
                              -1 if last else stage, h_upd, out, ns, want and stage == 0,
@@ -551,7 +553,7 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
             break
         if bad >= 0:
             status[ST_CODE] = 2.0
-            status[ST_TIME] = t + dt
+            status[ST_TIME] = t0 + (step + 1) * dt
             status[ST_AGENT] = bad
             break
     status[ST_NSAMP] = ns

@@ -52,10 +52,10 @@ def textbook_rk4(X0, dt, n_steps, stride, gains, agent, scen, flags, dist, indpt
         if not m > 0.0:
             return ns, t + 0.5 * dt
         tmp[:] = X + dt * k3
-        m, _ = closed_loop_rhs(t + dt, tmp, k4, no, False, gains, agent, scen, flags, dist,
-                               indptr, indices, weights, pins, sc)
+        m, _ = closed_loop_rhs((step + 1) * dt, tmp, k4, no, False, gains, agent, scen, flags,
+                               dist, indptr, indices, weights, pins, sc)
         if not m > 0.0:
-            return ns, t + dt
+            return ns, (step + 1) * dt
         X[:] = X + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return ns, np.nan
 
