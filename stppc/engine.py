@@ -242,11 +242,11 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
         margin = min(p_l + eta, p_u - eta)
         if ctrl == 2:  # open loop: no barrier to respect
             margin = np.inf
-        if margin != margin:  # NaN: report the first agent that produced it
-            if best == best:
+        if math.isnan(margin):  # report the first agent that produced a NaN
+            if not math.isnan(best):
                 best = margin
                 best_i = i
-        elif best == best and margin < best:
+        elif not math.isnan(best) and margin < best:
             best = margin
             best_i = i
         s = barrier_transform(zeta, T, p_l, p_u)
@@ -559,7 +559,7 @@ def rk4_integrate(X0, t0, dt, n_steps, stride, gains, agent, scen, flags, dist,
     status[ST_NSAMP] = ns
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rk4_kernels(n: int):
     """The batched RK4 kernels compiled for system order ``n``.
 
@@ -620,7 +620,7 @@ def rhs_flat(t, y, N, gains, agent, scen, flags, dist, indptr, indices, weights,
     dX = np.empty((N, S))
     obs = np.empty((1, 1))
     scratch = np.zeros((4, n))
-    m, a = closed_loop_rhs(t, X, dX, obs, False, gains, agent, scen, flags, dist,
+    m, _ = closed_loop_rhs(t, X, dX, obs, False, gains, agent, scen, flags, dist,
                            indptr, indices, weights, pins, scratch)
     return dX.ravel(), m
 

@@ -58,12 +58,8 @@ def disturbance(t, comps):
         if kind == 1:
             if t >= t_on and t < t_off:
                 d += a * math.sin(comps[m, 2] * t + comps[m, 3])
-        elif kind == 2:
-            if t >= t_on:
-                d += a
-        elif kind == 3:
-            if t >= t_on and t < t_off:
-                d += a
+        elif (kind == 2 and t >= t_on) or (kind == 3 and t_on <= t < t_off):
+            d += a
     return d
 
 

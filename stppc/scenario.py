@@ -16,10 +16,51 @@ from .auxiliary import AUX_TOP_READINGS
 from .controller import ADAPTIVE_FORMS, THETA_PLACEMENTS
 from .errors import ConfigError
 from .layout import (
-    A_BETA, A_F0, A_FINF, A_GU, A_RHO, A_TAU, A_UBAR, A_UMAX, A_UMIN, CONTROLLERS,
-    F_ADAPT, F_AUX, F_AUXTOP, F_CTRL, F_FFORM, F_OBS, F_OBSBASE, F_SHIFT, F_THETA,
-    G_BL, G_BU, G_C, G_GAMMA, G_KCUB, G_KD, G_KLIN, G_KSIN, G_R, G_SIGMA, G_TH0, G_X0,
-    NA, NF, NG, NS, S_AF, S_KAPPA, S_LAMP, S_LOFF, S_LOM, S_LPH, S_PTG, S_TA, S_TB, S_TP,
+    A_BETA,
+    A_F0,
+    A_FINF,
+    A_GU,
+    A_RHO,
+    A_TAU,
+    A_UBAR,
+    A_UMAX,
+    A_UMIN,
+    CONTROLLERS,
+    F_ADAPT,
+    F_AUX,
+    F_AUXTOP,
+    F_CTRL,
+    F_FFORM,
+    F_OBS,
+    F_OBSBASE,
+    F_SHIFT,
+    F_THETA,
+    G_BL,
+    G_BU,
+    G_C,
+    G_GAMMA,
+    G_KCUB,
+    G_KD,
+    G_KLIN,
+    G_KSIN,
+    G_R,
+    G_SIGMA,
+    G_TH0,
+    G_X0,
+    NA,
+    NF,
+    NG,
+    NS,
+    S_AF,
+    S_KAPPA,
+    S_LAMP,
+    S_LOFF,
+    S_LOM,
+    S_LPH,
+    S_PTG,
+    S_TA,
+    S_TB,
+    S_TP,
 )
 from .observer import OBSERVER_BASES
 from .performance import F_FORMS
@@ -62,7 +103,7 @@ class Problem:
     def order(self) -> int:
         return self.gains.shape[2]
 
-    def member(self, b: int) -> "Problem":
+    def member(self, b: int) -> Problem:
         """The single-run problem of batch member b."""
         sl = slice(b, b + 1)
         return Problem(self.gains[sl], self.agent[sl], self.scen[sl], self.flags[sl],
@@ -241,7 +282,7 @@ def build_problem(cfg: dict) -> Problem:
         raise ConfigError("solver.sample_dt", sol.get("sample_dt"), "longer than solver.t_end")
 
     # controller
-    per = lambda k, **kw: _per_agent_order(f"controller.{k}", ctl.get(k), N, order, **kw)  # noqa: E731
+    per = lambda k, **kw: _per_agent_order(f"controller.{k}", ctl.get(k), N, order, **kw)
     gains = np.zeros((N, order, NG))
     gains[..., G_C] = per("c", positive=True)
     gains[..., G_GAMMA] = per("gamma", positive=True)
@@ -355,6 +396,6 @@ def stack(problems: list[Problem]) -> Problem:
     for k, p in enumerate(problems):
         ind[k, : p.indices.shape[1]] = p.indices[0]
         wts[k, : p.weights.shape[1]] = p.weights[0]
-    cat = lambda name: np.concatenate([getattr(p, name) for p in problems])  # noqa: E731
+    cat = lambda name: np.concatenate([getattr(p, name) for p in problems])
     return Problem(cat("gains"), cat("agent"), cat("scen"), cat("flags"), dist, cat("indptr"),
                    ind, wts, cat("pins"), p0.t_end, p0.dt, p0.sample_dt)

@@ -126,5 +126,5 @@ class StppcConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
-    out_dir: Optional[str] = None
+    out_dir: Optional[str] = None  # noqa: UP045 (OmegaConf reads typing.Optional, not X | None)
     force: bool = False

@@ -10,8 +10,16 @@ import pandas as pd
 from scipy.integrate import solve_ivp
 
 from .engine import initial_state, observe_flat, rhs_flat, rk4_kernels
-from .layout import (ST_AGENT, ST_CODE, ST_NSAMP, ST_TIME, STATUS_NAMES, NST, channel_names,
-                     n_channels)
+from .layout import (
+    NST,
+    ST_AGENT,
+    ST_CODE,
+    ST_NSAMP,
+    ST_TIME,
+    STATUS_NAMES,
+    channel_names,
+    n_channels,
+)
 from .scenario import Problem
 
 
@@ -40,8 +48,8 @@ class Result:
 
 
 def _steps(problem: Problem):
-    n_steps = int(round(problem.t_end / problem.dt))
-    stride = max(1, int(round(problem.sample_dt / problem.dt)))
+    n_steps = round(problem.t_end / problem.dt)
+    stride = max(1, round(problem.sample_dt / problem.dt))
     n_samples = n_steps // stride + 1
     return n_steps, stride, n_samples
 
@@ -76,7 +84,7 @@ def run_solve_ivp(problem: Problem, method="LSODA", rtol=1e-8, atol=1e-10, max_s
     args = problem.args(b)
     N, n = problem.n_agents, problem.order
     x0 = initial_state(*args, 0.0).ravel()
-    n_steps, stride, n_samples = _steps(problem)
+    _, stride, n_samples = _steps(problem)
     t_eval = np.arange(n_samples) * stride * problem.dt
 
     def fun(t, y):

@@ -2,8 +2,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc.performance import (barrier_partials, barrier_transform, performance_bound,
-                               shift_function)
+from stppc.performance import barrier_partials, barrier_transform, performance_bound, shift_function
 
 
 def test_partials_against_sympy():

@@ -10,6 +10,7 @@ import pytest
 from pipelines import reproduce
 from stppc import io
 
+
 class Page(HTMLParser):
     """The parts of the report the test checks: paper figures (id, image sources, text,
     quote) and the rows of the scorecard table."""

@@ -16,7 +16,7 @@ def _run(args, tmp_path):
     env = dict(os.environ)
     env.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
     return subprocess.run([sys.executable, "-m", "pipelines.simulate", *args], cwd=ROOT,
-                          capture_output=True, text=True, env=env, timeout=600)
+                          capture_output=True, text=True, env=env, timeout=600, check=False)
 
 
 def test_simulate_writes_trajectories_and_record(tmp_path):
