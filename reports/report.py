@@ -341,6 +341,14 @@ if bench_path.is_file():
     else:
         top = bench
     display(HTML(top[cols].map(fmt).to_html(index=False, classes="bench")))
+    targets = bench[bench["case"] == "target"] if "case" in bench.columns else bench.iloc[:0]
+    if len(targets):  # the issues' targets, judged by make bench from the rows above
+        display(HTML(pd.DataFrame({
+            "target": targets["parameter"],
+            "measured": targets["reference_value"].map(fmt),
+            "judged on": targets["setting"],
+            "status": ["met" if v > 0 else "NOT MET" for v in targets["value"]],
+        }).to_html(index=False, classes="bench-targets")))
     display(HTML(details("every benchmark row", bench.map(fmt).to_html(index=False))))
     try:
         from stppc.bench import scaling_figure

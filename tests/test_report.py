@@ -5,10 +5,11 @@ the provenance."""
 import re
 from html.parser import HTMLParser
 
+import pandas as pd
 import pytest
 
 from pipelines import reproduce
-from stppc import io
+from stppc import bench, io
 
 
 class Page(HTMLParser):
@@ -64,9 +65,13 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     """simulate, compare (STPPC, baseline and the ledger's variants), figures and report of
     an 8 s run (the baseline meets its barrier at about 6.9 s), through the driver."""
     res, build = tmp_path / "results", tmp_path / "build"
+    rows = pd.DataFrame([bench._row("paper_run", "time_per_run", 0.0123, "s", ratio=7.5)],
+                        columns=bench.COLUMNS)
+    io.write_parquet(pd.concat([rows, bench.target_rows(rows)], ignore_index=True),
+                     tmp_path / "bench.parquet")
     ctx = reproduce.Context(res, build, ["solver.t_end=8.0"], stage_overrides={
         "figures": ["formats=[png]", "dpi=150"],
-        "report": [f"bench={tmp_path / 'no_bench.parquet'}"]})
+        "report": [f"bench={tmp_path / 'bench.parquet'}"]})
     out = reproduce.reproduce(ctx, only=["simulate", "compare", "figures", "report"])
     assert {s: o.state for s, o in out.items()} == dict.fromkeys(out, "computed")
     claims = io.read_parquet(res / "compare/claims.parquet")
@@ -93,3 +98,7 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     sim = io.read_json(res / "simulate/run.json")
     assert sim["config_hash"][:16] in page  # provenance
     assert f"{base['singularity_time']:.3f}" in page  # the baseline's singularity time
+    targets = page[page.index('class="dataframe bench-targets"'):]
+    targets = re.sub(r"<[^>]+>", " ", targets[: targets.index("</table>")])
+    assert re.search(r"paper run &lt;= 40 ms\s+0.0123\s+value &lt;= 0.04\s+met", targets)
+    assert re.search(r"paper run &gt;= 60x LSODA\s+7.5\s+ratio &gt;= 60\s+NOT MET", targets)
