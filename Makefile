@@ -66,7 +66,7 @@ report: $(STAMP)
 	$(PY) -m pipelines.report
 
 lint: $(STAMP)
-	$(PY) -m ruff check stppc pipelines tests
+	$(PY) -m ruff check stppc pipelines tests reports
 
 clean:
 	rm -rf outputs multirun results reports/build .numba_cache
