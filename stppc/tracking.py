@@ -343,10 +343,16 @@ def _finite(x) -> float | None:
 
 
 def headline_metrics(table, cfg: dict) -> dict:
-    """A few run-level numbers computed directly from a tidy trajectories table: the largest
-    |zeta| and |y - y_0| after the settling time T_b, the smallest barrier margin after T_a,
-    the fraction of (sample, agent) pairs in saturation, the largest |u| and the last sample
-    time. A metric whose window holds no sample (the run stopped earlier) is None."""
+    """A few run-level numbers computed directly from a tidy trajectories table (so that the
+    catalog can be rebuilt from run directories alone): the largest |zeta| and |y - y_0| after
+    the settling time T_b, the smallest barrier margin after T_a, the largest fraction of
+    samples in saturation of any follower, the largest |u| and the last sample time.
+
+    Names and values are those of :mod:`stppc.metrics` reduced to the worst follower
+    (:func:`stppc.metrics.worst_over_agents`) where that module defines the metric
+    (``max_abs_zeta_after_T_b``, ``max_tracking_error_after_T_b``, ``sat_fraction``,
+    ``peak_abs_u``; tested); ``min_margin_after_T_a`` and ``t_last`` are the record's own. A
+    metric whose window holds no sample (the run stopped earlier) is None."""
     import numpy as np
 
     ctrl = cfg.get("controller", {})
@@ -360,10 +366,11 @@ def headline_metrics(table, cfg: dict) -> dict:
     zeta = np.abs(table["zeta"].to_numpy())
     err = np.abs(table["y"].to_numpy() - table["y_leader"].to_numpy())
     return {
-        "max_abs_zeta_after_Tb": peak(zeta, after_b),
-        "max_abs_tracking_error_after_Tb": peak(err, after_b),
-        "min_margin_after_Ta": peak(table["margin"].to_numpy(), after_a, np.min),
-        "saturated_fraction": _finite(table["saturated"].to_numpy().mean()) if len(t) else None,
-        "max_abs_u": peak(np.abs(table["u"].to_numpy()), np.ones_like(after_a)),
+        "max_abs_zeta_after_T_b": peak(zeta, after_b),
+        "max_tracking_error_after_T_b": peak(err, after_b),
+        "min_margin_after_T_a": peak(table["margin"].to_numpy(), after_a, np.min),
+        "sat_fraction": (_finite(table.groupby("agent")["saturated"].mean().max())
+                         if len(t) else None),
+        "peak_abs_u": peak(np.abs(table["u"].to_numpy()), np.ones_like(after_a)),
         "t_last": _finite(t.max()) if len(t) else None,
     }

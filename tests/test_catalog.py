@@ -10,7 +10,7 @@ from stppc import catalog, io, tracking
 
 def _record(root, name, cfg, status="ok", metrics=None, **extra):
     rec = tracking.run_record(cfg, "simulate", status, tracking.Timer(),
-                              extra={"metrics": metrics or {"saturated_fraction": 0.25},
+                              extra={"metrics": metrics or {"sat_fraction": 0.25},
                                      **extra})
     io.write_json(rec, root / name / tracking.RECORD_NAME)
     return rec
@@ -21,7 +21,7 @@ def test_one_row_per_record_with_provenance_config_and_metrics(cfg, tmp_path):
     other = copy.deepcopy(cfg)
     other["saturation"]["u_max"] = 25.0
     _record(tmp_path, "sweep/1", other, status="singular", event_time=6.5)
-    _record(tmp_path, "single/nested/run", cfg, metrics={"saturated_fraction": 0.5})
+    _record(tmp_path, "single/nested/run", cfg, metrics={"sat_fraction": 0.5})
     _record(tmp_path, "sweep/.submitit/123", cfg)  # launcher bookkeeping: not a run
     (tmp_path / "sweep/2").mkdir()  # a job that never finished: no record, no row
     out = tmp_path / "catalog.parquet"
@@ -35,7 +35,7 @@ def test_one_row_per_record_with_provenance_config_and_metrics(cfg, tmp_path):
     row = back.set_index("run_dir").loc[str((tmp_path / "sweep/1").resolve())]
     assert row["cfg.saturation.u_max"] == 25.0 and row["event_time"] == 6.5
     assert row["controller"] == cfg["controller"]["name"]
-    np.testing.assert_allclose(sorted(back["metric.saturated_fraction"]), [0.25, 0.25, 0.5],
+    np.testing.assert_allclose(sorted(back["metric.sat_fraction"]), [0.25, 0.25, 0.5],
                                rtol=0, atol=0)
     assert back["cfg.controller.c"].iloc[0] == "[52.0, 58.0]"
     assert not list(tmp_path.glob(".*.tmp"))
@@ -70,11 +70,11 @@ def test_old_record_gets_metrics_from_trajectories_once(cfg, tmp_path):
     io.write_json(rec, run / "run.json")
     out = tmp_path / "catalog.parquet"
     first = catalog.build([run], out)
-    assert first["metric.max_abs_zeta_after_Tb"].iloc[0] == 0.5
+    assert first["metric.max_abs_zeta_after_T_b"].iloc[0] == 0.5
     (run / "trajectories.parquet").unlink()  # an unchanged record is not read again
     second = catalog.build([run], out)
-    assert second["metric.max_abs_zeta_after_Tb"].iloc[0] == 0.5
-    assert second["metric.saturated_fraction"].iloc[0] == 0.5
+    assert second["metric.max_abs_zeta_after_T_b"].iloc[0] == 0.5
+    assert second["metric.sat_fraction"].iloc[0] == 0.5
 
 
 def test_empty_catalog_has_the_base_columns(tmp_path):

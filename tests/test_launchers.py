@@ -109,7 +109,7 @@ def test_joblib_sweep_writes_8_records_and_catalog_then_reuses_all(tmp_path):
     assert set(cat["env.numba_threads"]) == {1} and set(cat["env.OMP_NUM_THREADS"]) == {"1"}
     assert len({io.read_json(d / "run.json")["pid"] for d in recs.values()}) == 2
     assert set(cat["env.NUMBA_CACHE_DIR"]) == {_env()["NUMBA_CACHE_DIR"]}
-    assert cat["metric.saturated_fraction"].notna().all()
+    assert cat["metric.sat_fraction"].notna().all()
     assert "8/8" in first.stderr  # the progress bar, forced on in this non-TTY
     assert "8 computed, 0 reused" in first.stdout
 

@@ -18,11 +18,11 @@ ROOT = Path(__file__).resolve().parent.parent
 def three_runs(cfg, tmp_path):
     """Three finished runs: a, b (u_max 25, metrics off by 1e-9 and 10 %), c (ptftc, singular)."""
     specs = {
-        "a": ({}, "ok", {"max_abs_zeta_after_Tb": 0.2, "saturated_fraction": 0.10}),
+        "a": ({}, "ok", {"max_abs_zeta_after_T_b": 0.2, "sat_fraction": 0.10}),
         "b": ({"saturation": {"u_max": 25.0}}, "ok",
-              {"max_abs_zeta_after_Tb": 0.2 * (1 + 1e-9), "saturated_fraction": 0.11}),
+              {"max_abs_zeta_after_T_b": 0.2 * (1 + 1e-9), "sat_fraction": 0.11}),
         "c": ({"controller": {"name": "ptftc"}}, "singular",
-              {"max_abs_zeta_after_Tb": None, "saturated_fraction": 0.5}),
+              {"max_abs_zeta_after_T_b": None, "sat_fraction": 0.5}),
     }
     hashes = {}
     for name, (change, status, metrics) in specs.items():
@@ -64,7 +64,7 @@ def test_show_by_directory_or_hash_prefix(three_runs, capsys):
     rc2, by_hash, _ = _cli(capsys, root, "show", hashes["c"][:10])
     assert rc == rc2 == 0 and by_dir == by_hash
     assert "singular at t=6.5 s" in by_dir and hashes["c"] in by_dir
-    assert "saturated_fraction" in by_dir
+    assert "sat_fraction" in by_dir
     rc, _, err = _cli(capsys, root, "show", "0123456789abcdef")
     assert rc == runs.EXIT_NOT_FOUND and "no run" in err
 
@@ -90,12 +90,12 @@ def test_compare_marks_only_changes_beyond_tolerance(three_runs, capsys):
                       "--rtol", "1e-6")
     assert rc == 0
     rows = {ln.split()[0]: ln for ln in out.splitlines() if ln.split()}
-    assert rows["saturated_fraction"].rstrip().endswith("!")      # 10 % apart
-    assert not rows["max_abs_zeta_after_Tb"].rstrip().endswith("!")  # 1e-9 apart
+    assert rows["sat_fraction"].rstrip().endswith("!")      # 10 % apart
+    assert not rows["max_abs_zeta_after_T_b"].rstrip().endswith("!")  # 1e-9 apart
     assert "1 of 4" in out
     assert "saturation.u_max" in out.split("config differences")[1]
     rc, out, _ = _cli(capsys, root, "compare", str(root / "a"), str(root / "b"),
-                      "--rtol", "0.2", "--metric", "saturated_fraction")
+                      "--rtol", "0.2", "--metric", "sat_fraction")
     assert "0 of 1" in out and "!" not in out.split("\n! =")[0]
 
 
@@ -105,11 +105,11 @@ def test_compare_status_and_missing_metric_and_json(three_runs, capsys):
     doc = json.loads(out)
     rows = {r[0]: r for r in doc["rows"]}
     assert rows["status"][1:] == ["ok", "singular", "changed !"]
-    assert rows["max_abs_zeta_after_Tb"][2:] == ["-", "changed !"]
-    assert doc["marked"] == 4  # status, event_time, zeta (missing), saturated_fraction
+    assert rows["max_abs_zeta_after_T_b"][2:] == ["-", "changed !"]
+    assert doc["marked"] == 4  # status, event_time, zeta (missing), sat_fraction
     rc, _, err = _cli(capsys, root, "compare", str(root / "a"), str(root / "b"),
                       "--metric", "nope")
-    assert rc == runs.EXIT_NOT_FOUND and "saturated_fraction" in err
+    assert rc == runs.EXIT_NOT_FOUND and "sat_fraction" in err
 
 
 def test_module_entry_point(three_runs):

@@ -50,7 +50,7 @@ def test_finished_run_is_reused_without_touching_its_files(cfg, tmp_path):
     again = stages.simulate_stage(cfg, tmp_path)
     assert again["reused"] is True and again["start"] == first["start"]
     assert {p.name: p.stat().st_mtime_ns for p in tmp_path.iterdir()} == stamp
-    assert set(first["metrics"]) >= {"max_abs_zeta_after_Tb", "saturated_fraction"}
+    assert set(first["metrics"]) >= {"max_abs_zeta_after_T_b", "sat_fraction"}
 
 
 def test_reuse_needs_same_config_code_terminal_status_and_intact_files(cfg, tmp_path,
@@ -109,11 +109,30 @@ def test_headline_metrics_of_a_known_table():
     })
     m = tracking.headline_metrics(table, {"controller": {"T_a": 1.0, "T_b": 2.0}})
     np.testing.assert_allclose(
-        [m["max_abs_zeta_after_Tb"], m["max_abs_tracking_error_after_Tb"],
-         m["min_margin_after_Ta"], m["saturated_fraction"], m["max_abs_u"], m["t_last"]],
-        [0.25, 0.3, 0.3, 3 / 8, 20.0, 3.0], rtol=0, atol=1e-15)
+        [m["max_abs_zeta_after_T_b"], m["max_tracking_error_after_T_b"],
+         m["min_margin_after_T_a"], m["sat_fraction"], m["peak_abs_u"], m["t_last"]],
+        [0.25, 0.3, 0.3, 0.5, 20.0, 3.0], rtol=0, atol=1e-15)  # follower 1: 2 of 4 saturated
     early = tracking.headline_metrics(table[table.t < 2], {"controller": {"T_b": 2.0}})
-    assert early["max_abs_zeta_after_Tb"] is None and early["t_last"] == 1.0
+    assert early["max_abs_zeta_after_T_b"] is None and early["t_last"] == 1.0
+
+
+def test_headline_metrics_are_the_worst_follower_metrics_of_the_same_name(cfg):
+    """The record's headline numbers and stppc.metrics agree (name and value) on a short,
+    saturating paper run."""
+    from stppc import metrics
+    from stppc.scenario import build_problem
+    from stppc.simulate import run_rk4, trajectories_table
+
+    cfg["solver"]["t_end"] = 4.0
+    cfg["controller"]["T_b"] = 2.0
+    res = run_rk4(build_problem(cfg), parallel=False)[0]
+    head = tracking.headline_metrics(trajectories_table(res), cfg)
+    worst = metrics.worst_over_agents(metrics.compute(res, cfg, run="r")).set_index("metric")
+    shared = ["max_abs_zeta_after_T_b", "max_tracking_error_after_T_b", "sat_fraction",
+              "peak_abs_u"]
+    assert head["sat_fraction"] > 0  # the start-up saturates
+    np.testing.assert_allclose([head[k] for k in shared],
+                               worst.loc[shared, "value"].to_numpy(), rtol=1e-12, atol=0)
 
 
 def test_fingerprint_covers_computing_code_only():
