@@ -204,7 +204,7 @@ class SweepTracking(Callback):
         sweep_dir = Path(str(config.hydra.sweep.dir))
         df = catalog.build([sweep_dir], sweep_dir / self.catalog)
         starts = [datetime.fromisoformat(s) for s in df["start"].dropna()]
-        computed = sum(s >= self._started.replace(microsecond=0) for s in starts)
+        computed = sum(s >= self._started for s in starts)  # records started by this sweep
         statuses = ", ".join(f"{n} {k}" for k, n in df["status"].value_counts().items())
         missing = ""
         total = sweep_size(config)

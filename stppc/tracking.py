@@ -122,7 +122,8 @@ def package_versions() -> dict:
 
 
 def now_iso() -> str:
-    return datetime.now(UTC).isoformat(timespec="seconds")
+    # microseconds: a sweep tells the records it wrote from older ones by start time
+    return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
 class Timer:
