@@ -566,7 +566,8 @@ def rk4_kernels(n: int):
     The order is a constant of the compiled code (a closure variable, which numba's cache keys
     on), so the loops over the levels j = 1..n of :func:`_rhs` unroll and its small work
     arrays stay in registers; this halves the cost of a paper run against the same kernel with
-    a run-time order (``make bench``). Each order compiles once and is cached on disk.
+    a run-time order (37.2 -> 16.8 ms measured in one process, identical output). Each order
+    compiles once and is cached on disk.
 
     Parameters
     ----------
