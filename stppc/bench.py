@@ -611,7 +611,8 @@ def bench_limit(cfg: dict, rows_so_far: list, ctx: dict, sizes: Sizes) -> list:
             rows.append(_row("limit", f"{kind}_{k}_time", v * 1e9, "ns/op", "this CPU"))
     # engine time per agent-RHS evaluation: the fastest paper run (N = 3; the least disturbed
     # by other load) and the largest N of scale_N (CPU time)
-    per_eval = {"paper_run N=3 (fastest run)": ctx["t_rk4_best"] / (4 * _steps(p) * p.n_agents)}
+    steps = _steps(p)
+    per_eval = {"paper_run N=3 (fastest run)": ctx["t_rk4_best"] / (4 * steps * p.n_agents)}
     big = [r for r in rows_so_far if r["case"] == "scale_N" and r["parameter"] ==
            "cost_per_agent_step"]
     if big:
@@ -623,15 +624,16 @@ def bench_limit(cfg: dict, rows_so_far: list, ctx: dict, sizes: Sizes) -> list:
         time_bound = lower_bound(ops["per_time"], thr[kind])
         for label, t_eval in per_eval.items():
             N = n_agents if label.startswith("paper") else float(label.split("N=")[1])
-            bound = agent_bound + time_bound * 0.5 / N  # 2 time evaluations per 4 stages
+            # time-only terms are shared by all agents: per agent-RHS a share of theirs
+            bound = agent_bound + time_bound * engine.TIME_TERMS_PER_STEP / (4 * N)
             rows.append(_row("limit", f"engine_vs_{kind}_bound", t_eval * 1e9, "ns/agent-RHS",
                              label, f"{kind} lower bound", bound * 1e9, t_eval / bound, N=N))
         # the whole paper run at this bound against the time the LSODA-ratio target allows
-        steps = _steps(p)
-        run_bound = 4 * steps * n_agents * agent_bound + 2 * steps * time_bound
+        n_time = engine.TIME_TERMS_PER_STEP * steps
+        run_bound = 4 * steps * n_agents * agent_bound + n_time * time_bound
         allowed = ctx["t_lsoda"] / LSODA_RATIO_TARGET
         rows.append(_row("limit", f"paper_run_{kind}_bound", run_bound, "s",
-                         f"{4 * steps * n_agents} agent-RHS + {2 * steps} time-term evaluations",
+                         f"{4 * steps * n_agents} agent-RHS + {n_time} time-term evaluations",
                          f"LSODA time / {LSODA_RATIO_TARGET:g} (target)", allowed,
                          run_bound / allowed, N=n_agents, n=p.order))
     return rows

@@ -117,6 +117,10 @@ nonlinearity = _inline(plant.nonlinearity)
 TT_T, TT_TD, TT_Y0, TT_F, TT_FD = range(5)
 NTT = 5
 
+#: Evaluations of :func:`time_terms` per RK4 step in :func:`rk4_integrate` (at t_k + dt/2 and
+#: t_{k+1}; the latter serves the next step's first stage).
+TIME_TERMS_PER_STEP = 2
+
 
 @njit(**KERNEL_OPTIONS)
 def _bound(t, f_0, f_inf, scen, flags):
