@@ -1,9 +1,11 @@
 """README.md runs as written: every command of its fenced shell blocks, in order, in a scratch
 checkout, each checked against what the README says it does (so the docs cannot drift).
 
-The scratch checkout is a temporary directory with links to ``.venv``, the sources, ``conf/``,
+The scratch checkout is a temporary directory with links to ``.venv``, ``pipelines/``, ``conf/``,
 the Makefile and the report notebook, so that ``results/``, ``outputs/``, ``multirun/`` and
-``reports/build/`` of the commands land there and not in the working tree. ``make`` runs with
+``reports/build/`` of the commands land there and not in the working tree. The package itself is
+imported from the working tree (``PYTHONPATH``), so numba's cache, filed by source path, is the
+one every other command uses. ``make`` runs with
 ``-o .venv/.installed`` (never reinstall) and ``make test`` only as ``make -n test`` (the suite
 does not run itself).
 
@@ -40,7 +42,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-LINKED = (".venv", "Makefile", "pyproject.toml", "stppc", "pipelines", "conf",
+LINKED = (".venv", "Makefile", "pyproject.toml", "pipelines", "conf",
           "reports/report.py", "reports/reconstruction.md")
 #: The flow on results/paper: stages and figure settings that do not change a set's results.
 FLOW = "--only simulate,compare,figures,report figures:formats=[png] figures:dpi=150"
@@ -105,7 +107,11 @@ class Sandbox:
             (path / rel).symlink_to(ROOT / rel)
         self.env = {k: v for k, v in os.environ.items()
                     if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "HYDRA_FULL_ERROR")}
-        self.env.update(NUMBA_CACHE_DIR=str(ROOT / ".numba_cache"), STPPC_PROGRESS="0")
+        # stppc is imported from the working tree itself (not through a link): numba's cache
+        # is filed under the source file's path, so a linked copy would compile every kernel.
+        self.env.update(NUMBA_CACHE_DIR=str(ROOT / ".numba_cache"), STPPC_PROGRESS="0",
+                        PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT),
+                                                                 os.environ.get("PYTHONPATH")])))
 
     def run(self, line: str, timeout=900) -> subprocess.CompletedProcess:
         """Run ``line`` in the scratch checkout. ``stable`` on the result: the sources were
