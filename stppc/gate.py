@@ -3,11 +3,18 @@ and compared on every ``make check`` and in the test suite.
 
 The golden file (``tests/golden/paper_metrics.json``, rewritten only by ``make golden``) holds
 
-* the status of the two main runs and the seven claim verdicts (compared exactly);
+* the status of the two main runs and of the benchmark designs' runs on the paper scenario
+  (:func:`stppc.comparison.design_runs`: lcppc, awbs and its linear reading), and the seven
+  claim verdicts (compared exactly);
 * each claim's ``measured_value`` and ``threshold_value`` (``claim_values``: recorded, so a
   verdict's margin is visible in the file's diff; the verdicts are what is compared);
-* the metrics of :data:`GOLDEN_METRICS`, each with its value at the scenario's step, an
-  absolute and a relative tolerance, and the two sensitivities they were chosen from.
+* the metrics of :data:`GOLDEN_METRICS` (main runs) and :data:`DESIGN_METRICS` (every
+  design run: the headline metrics of ``designs.parquet``, per follower), each with its value
+  at the scenario's step, an absolute and a relative tolerance, and the two sensitivities they
+  were chosen from.
+
+The tolerance rule and the comparison are :func:`tolerances` and :func:`drift_rows`, shared
+with the scenario gate (:mod:`stppc.gate_scenarios`).
 
 Tolerance of one metric with golden value ``g`` (``make golden``, :func:`make_golden`):
 
@@ -61,31 +68,42 @@ GOLDEN_METRICS = {
                               "sat_start_1", "control_energy"),
 }
 MAIN_RUNS = (comparison.STPPC_RUN, comparison.BASELINE_RUN)
+#: Gated metrics of every benchmark design run (:func:`stppc.comparison.design_runs`) on the
+#: paper scenario: the per-follower sources of ``designs.parquet``'s headline metrics, and
+#: where and when a run stopped.
+DESIGN_METRICS = ("status_code", "event_time", "singularity_agent", "t_last",
+                  "max_abs_zeta_after_T_b", "rms_tracking_error_after_T_b",
+                  "bound_violations", "peak_abs_v_after_T_a", "sat_fraction", "control_energy")
 
 
-def _main_metrics(cfg: dict, *, half_step=False, ivp=False) -> pd.DataFrame:
-    """Metrics of the two main runs (no variants), optionally at half the step or through
-    ``solve_ivp``."""
+def _gated_runs(cfg: dict, *, half_step=False, ivp=False) -> list:
+    """The main runs (no variants) and the design runs of ``cfg``, simulated, optionally at
+    half the step or through ``solve_ivp``."""
     c = copy.deepcopy(cfg)
     c["variants"] = False
     if half_step:
         c["solver"]["dt"] = 0.5 * float(c["solver"]["dt"])
-    runs = comparison.plan(c)
+    runs = comparison.plan(c) + (comparison.design_runs(c) if c.get("designs", True) else [])
     if ivp:
         for r in runs:
             r.result = run_solve_ivp(build_problem(r.cfg), **IVP)
     else:
         for r, res in zip(runs, run_rk4(stack([build_problem(r.cfg) for r in runs]))):
             r.result = res
-    return comparison.metrics_table(runs)
+    return runs
+
+
+def _metrics_of(comp: comparison.Comparison) -> pd.DataFrame:
+    """Metrics of the main runs and of the design runs of a computed comparison."""
+    tables = [comp.metrics] + ([comparison.metrics_table(comp.designs)] if comp.designs else [])
+    return pd.concat(tables, ignore_index=True)
 
 
 def _gated(table: pd.DataFrame) -> pd.DataFrame:
-    keep = [(table["run"] == run) & table["metric"].isin(names)
-            for run, names in GOLDEN_METRICS.items()]
-    mask = keep[0]
-    for k in keep[1:]:
-        mask |= k
+    design = table["run"].str.startswith("design[")
+    mask = design & table["metric"].isin(DESIGN_METRICS)
+    for run, names in GOLDEN_METRICS.items():
+        mask |= (table["run"] == run) & table["metric"].isin(names)
     return table[mask].set_index(["run", "agent", "metric"])
 
 
@@ -113,29 +131,31 @@ def _floor(metric: str, unit: str, cfg: dict) -> float:
     return 0.0
 
 
-def scenario_hash(cfg: dict) -> str:
-    """Config hash of the comparison, without the gate's own settings."""
-    return tracking.config_hash({k: v for k, v in cfg.items() if k != "gate"})
+def tolerances(now: pd.DataFrame, half: pd.DataFrame, ivp: pd.DataFrame,
+               cfg: dict) -> tuple[list, list]:
+    """The gate's tolerance rule (module docstring), for every quantity of ``now``.
 
+    Parameters
+    ----------
+    now, half, ivp : DataFrame
+        Gated metrics indexed by ``run, agent, metric`` (with ``value``, ``unit``) at the
+        scenario's step, at half the step and through ``solve_ivp``.
+    cfg : dict
+        A config whose ``solver.sample_dt`` and ``solver.t_end`` give the floors.
 
-def make_golden(cfg: dict) -> dict:
-    """Compute the golden record of the scenario ``cfg`` (compare-stage config): metrics at
-    the configured step, their sensitivity to dt/2 and to ``solve_ivp``, tolerances, the
-    statuses and the claim verdicts."""
-    comp = comparison.compute(cfg)
-    now = _gated(comp.metrics)
-    half = _gated(_main_metrics(cfg, half_step=True))
-    ivp = _gated(_main_metrics(cfg, ivp=True))
-    sample_dt = float(cfg["solver"]["sample_dt"])
+    Returns
+    -------
+    entries, excluded : list of dict
+        The gated quantities with ``abs_tol``/``rel_tol`` and those not gated, with the reason.
+    """
     entries, excluded = [], []
     for (run, agent, metric), row in now.iterrows():
         g = float(row["value"])
         key = (run, agent, metric)
         d_dt = _delta(float(half["value"].get(key, math.nan)), g)
         d_ivp = _delta(float(ivp["value"].get(key, math.nan)), g)
-        ivp_status = ivp.loc[(run, 0, "status_code"), "value"]
-        gold_status = now.loc[(run, 0, "status_code"), "value"]
-        if ivp_status != gold_status and metric in ("status_code", "singularity_agent"):
+        if (ivp.loc[(run, 0, "status_code"), "value"] != now.loc[(run, 0, "status_code"), "value"]
+                and metric in ("status_code", "singularity_agent")):
             d_ivp = None  # solve_ivp ends a barrier approach as 'diverged': not comparable
         sens = max(d for d in (d_dt, d_ivp) if d is not None)
         entry = {"run": run, "agent": int(agent), "metric": metric, "unit": row["unit"],
@@ -150,17 +170,49 @@ def make_golden(cfg: dict) -> dict:
             continue
         entries.append({**entry, "abs_tol": max(SAFETY * sens, _floor(metric, row["unit"], cfg)),
                         "rel_tol": REL_TOL})
+    return entries, excluded
+
+
+def drift_rows(entries: list, values: pd.Series, prefix: str = "") -> list[tuple]:
+    """``(name, golden, now, tolerance, delta, ok)`` of every golden metric entry against the
+    recomputed ``values`` (indexed by ``run, agent, metric``; a missing one is NaN)."""
+    rows = []
+    for e in entries:
+        g = float(e["value"])
+        now = float(values.get((e["run"], e["agent"], e["metric"]), math.nan))
+        tol = float(e["abs_tol"]) + float(e["rel_tol"]) * (abs(g) if math.isfinite(g) else 0.0)
+        d = _delta(now, g)
+        rows.append((f"{prefix}{e['run']}/{e['agent']}/{e['metric']}", g, now, tol, d, d <= tol))
+    return rows
+
+
+def scenario_hash(cfg: dict) -> str:
+    """Config hash of the comparison, without the gate's own settings."""
+    return tracking.config_hash({k: v for k, v in cfg.items() if k != "gate"})
+
+
+def make_golden(cfg: dict) -> dict:
+    """Compute the golden record of the scenario ``cfg`` (compare-stage config): metrics at
+    the configured step, their sensitivity to dt/2 and to ``solve_ivp``, tolerances, the
+    statuses and the claim verdicts."""
+    comp = comparison.compute(cfg)
+    now = _gated(_metrics_of(comp))
+    half = _gated(comparison.metrics_table(_gated_runs(cfg, half_step=True)))
+    ivp = _gated(comparison.metrics_table(_gated_runs(cfg, ivp=True)))
+    entries, excluded = tolerances(now, half, ivp, cfg)
     return {
         "about": "Golden metrics of the paper scenario; rewritten only by `make golden`. "
                  "Tolerances: see stppc/gate.py and tests/golden/README.md.",
         "created": tracking.now_iso(),
         "code": tracking.code_version(),
         "config_hash": scenario_hash(cfg),
-        "step": {"dt": float(cfg["solver"]["dt"]), "sample_dt": sample_dt,
+        "step": {"dt": float(cfg["solver"]["dt"]),
+                 "sample_dt": float(cfg["solver"]["sample_dt"]),
                  "half_dt": 0.5 * float(cfg["solver"]["dt"]), "ivp": IVP},
         "rule": {"safety": SAFETY, "rel_tol": REL_TOL, "time_floor_samples": TIME_FLOOR_SAMPLES,
                  "max_rel_sensitivity": MAX_REL_SENSITIVITY},
-        "statuses": {r: comp.run(r).result.status for r in MAIN_RUNS},
+        "statuses": {r.name: r.result.status
+                     for r in [comp.run(m) for m in MAIN_RUNS] + comp.designs},
         "verdicts": {str(int(k)): v for k, v in zip(comp.claims["claim_id"],
                                                      comp.claims["verdict"])},
         # what each verdict was decided from (recorded, not gated: the verdicts are)
@@ -183,7 +235,10 @@ def drift(golden: dict, comp: comparison.Comparison) -> pd.DataFrame:
     """
     rows = []
     for run, status in golden["statuses"].items():
-        now = comp.run(run).result.status
+        try:
+            now = comp.run(run).result.status
+        except StopIteration:  # a design run the comparison no longer has
+            now = "missing"
         rows.append((f"{run} status", status, now, "exact", "" if now == status else "changed",
                      now == status))
     verdicts = dict(zip(comp.claims["claim_id"].astype(int).astype(str),
@@ -192,13 +247,8 @@ def drift(golden: dict, comp: comparison.Comparison) -> pd.DataFrame:
         now = verdicts.get(cid, "missing")
         rows.append((f"claim {cid} verdict", v, now, "exact", "" if now == v else "changed",
                      now == v))
-    table = comp.metrics.set_index(["run", "agent", "metric"])["value"]
-    for e in golden["metrics"]:
-        g = float(e["value"])
-        now = float(table.get((e["run"], e["agent"], e["metric"]), math.nan))
-        tol = float(e["abs_tol"]) + float(e["rel_tol"]) * (abs(g) if math.isfinite(g) else 0.0)
-        d = _delta(now, g)
-        rows.append((f"{e['run']}/{e['agent']}/{e['metric']}", g, now, tol, d, d <= tol))
+    table = _metrics_of(comp).set_index(["run", "agent", "metric"])["value"]
+    rows += drift_rows(golden["metrics"], table)
     return pd.DataFrame(rows, columns=["metric", "golden", "now", "tolerance", "delta", "ok"])
 
 

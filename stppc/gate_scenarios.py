@@ -3,12 +3,13 @@
 The paper gate (:mod:`stppc.gate`) recomputes the compare stage with ``n = 2`` and the
 default readings. Code on other branches (the intermediate virtual control of eq. (56) for
 ``n >= 3``, the baseline's prescribed-time bound derivative before ``T_p``, the alternative
-readings R3, R5, R6, R8, R9, R10) is checked here on short horizons (:data:`T_END`,
-:data:`SAMPLE_DT`), one run per scenario of :data:`SCENARIOS`.
+readings R3, R5, R6, R8, R9, R10, and the benchmark designs' equations where they run
+through the horizon) is checked here on short horizons (:data:`T_END`, :data:`SAMPLE_DT`), one
+run per scenario of :data:`SCENARIOS`.
 
 The golden file (``tests/golden/scenario_metrics.json``) is written by :func:`write_golden`
 (``make golden`` calls it after the paper file). Tolerances follow exactly the rule of
-:mod:`stppc.gate` (:func:`stppc.gate.make_golden`): per metric, ``delta_dt`` (the same RK4 run
+:mod:`stppc.gate` (:func:`stppc.gate.tolerances`): per metric, ``delta_dt`` (the same RK4 run
 at half the step) and ``delta_ivp`` (``solve_ivp`` with :data:`stppc.gate.IVP`),
 ``abs_tol = max(SAFETY * max(delta_dt, delta_ivp), floor)``, ``rel_tol = REL_TOL``, and a metric
 whose sensitivity exceeds ``MAX_REL_SENSITIVITY |g|`` is excluded with its numbers.
@@ -17,7 +18,6 @@ whose sensitivity exceeds ``MAX_REL_SENSITIVITY |g|`` is excluded with its numbe
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,11 +53,11 @@ CHAIN3 = {
 
 @dataclass(frozen=True)
 class Scenario:
-    """One short run: of the STPPC or the baseline config of the compare stage, with dotted
-    keys set (``plant`` is replaced whole)."""
+    """One short run: of the STPPC, the baseline or a benchmark design's config of the
+    compare stage, with dotted keys set (``plant`` is replaced whole)."""
 
     name: str
-    of: str  # comparison.STPPC_RUN or comparison.BASELINE_RUN
+    of: str  # comparison.STPPC_RUN, comparison.BASELINE_RUN or a design run's name
     why: str
     set: dict = field(default_factory=dict)
 
@@ -81,6 +81,16 @@ SCENARIOS = (
              {"controller.theta_placement": "multiplied"}),
     Scenario("adaptive_form=sigma_inside", comparison.STPPC_RUN, "R10",
              {"controller.adaptive_form": "sigma_inside"}),
+    # the benchmark designs where they run through the horizon (on the paper scenario, gated
+    # by stppc.gate, lcppc and the published awbs stop at a barrier within 2.5 s)
+    Scenario("lcppc_unsaturated", "design[lcppc]",
+             "lcppc without limits: exponential bounds, transformed errors and the static "
+             "feedback of every order", NO_LIMITS),
+    Scenario("awbs_unsaturated", "design[awbs]",
+             "awbs without limits: fixed bounds with the STPPC observer and adaptive laws",
+             NO_LIMITS),
+    Scenario("awbs[lambda_form=linear]", "design[awbs[lambda_form=linear]]",
+             "awbs with the anti-windup state acting (linear reading), the paper's limits", {}),
 )
 
 
@@ -92,7 +102,8 @@ def _chain3_disturbance(cfg: dict) -> None:
 
 def runs(cfg: dict, *, half_step=False) -> list[comparison.Run]:
     """The scenario runs derived from the compare-stage config ``cfg`` (not simulated)."""
-    main = {r.name: r for r in comparison.plan({**cfg, "variants": False})}
+    main = {r.name: r for r in comparison.plan({**cfg, "variants": False})
+            + comparison.design_runs(cfg)}
     out = []
     for s in SCENARIOS:
         c = copy.deepcopy(main[s.of].cfg)
@@ -142,30 +153,8 @@ def make_golden(cfg: dict) -> dict:
     now = compute(cfg)
     half = _gated(_metrics(cfg, half_step=True))
     ivp = _gated(_metrics(cfg, ivp=True))
-    sample_cfg = {"solver": {"sample_dt": SAMPLE_DT, "t_end": T_END}}
-    entries, excluded = [], []
-    for (run, agent, metric), row in now.iterrows():
-        g = float(row["value"])
-        key = (run, agent, metric)
-        d_dt = gate._delta(float(half["value"].get(key, math.nan)), g)
-        d_ivp = gate._delta(float(ivp["value"].get(key, math.nan)), g)
-        if (ivp.loc[(run, 0, "status_code"), "value"] != now.loc[(run, 0, "status_code"), "value"]
-                and metric in ("status_code", "singularity_agent")):
-            d_ivp = None  # as in stppc.gate: solve_ivp ends a barrier approach as 'diverged'
-        sens = max(d for d in (d_dt, d_ivp) if d is not None)
-        entry = {"run": run, "agent": int(agent), "metric": metric, "unit": row["unit"],
-                 "value": g, "delta_dt": d_dt, "delta_ivp": d_ivp}
-        if math.isfinite(g) and sens > gate.MAX_REL_SENSITIVITY * abs(g):
-            excluded.append({**entry, "reason": f"sensitivity {sens:.3g} > "
-                             f"{gate.MAX_REL_SENSITIVITY:g} x |value|"})
-            continue
-        if math.isinf(sens):
-            excluded.append({**entry, "reason": "changes class (finite/infinite) with the step "
-                             "or the solver"})
-            continue
-        entries.append({**entry, "abs_tol": max(gate.SAFETY * sens,
-                                                gate._floor(metric, row["unit"], sample_cfg)),
-                        "rel_tol": gate.REL_TOL})
+    entries, excluded = gate.tolerances(now, half, ivp,
+                                        {"solver": {"sample_dt": SAMPLE_DT, "t_end": T_END}})
     return {
         "about": "Golden metrics of the short scenarios of stppc.gate_scenarios; written by "
                  "`make golden`. Tolerances: as stppc/gate.py, see tests/golden/README.md.",
@@ -174,7 +163,8 @@ def make_golden(cfg: dict) -> dict:
         "config_hash": gate.scenario_hash(cfg),
         "step": {"dt": float(cfg["solver"]["dt"]), "sample_dt": SAMPLE_DT, "t_end": T_END,
                  "half_dt": 0.5 * float(cfg["solver"]["dt"]), "ivp": gate.IVP},
-        "rule": {"safety": gate.SAFETY, "rel_tol": gate.REL_TOL, "time_floor_samples": gate.TIME_FLOOR_SAMPLES,
+        "rule": {"safety": gate.SAFETY, "rel_tol": gate.REL_TOL,
+                 "time_floor_samples": gate.TIME_FLOOR_SAMPLES,
                  "max_rel_sensitivity": gate.MAX_REL_SENSITIVITY},
         "scenarios": {s.name: {"of": s.of, "why": s.why} for s in SCENARIOS},
         "metrics": entries,
@@ -185,15 +175,7 @@ def make_golden(cfg: dict) -> dict:
 def drift(golden: dict, table: pd.DataFrame) -> pd.DataFrame:
     """Compare recomputed scenario metrics (:func:`compute`) with the golden record; same
     columns as :func:`stppc.gate.drift`."""
-    values = table["value"]
-    rows = []
-    for e in golden["metrics"]:
-        g = float(e["value"])
-        now = float(values.get((e["run"], e["agent"], e["metric"]), math.nan))
-        tol = float(e["abs_tol"]) + float(e["rel_tol"]) * (abs(g) if math.isfinite(g) else 0.0)
-        d = gate._delta(now, g)
-        rows.append((f"scenario {e['run']}/{e['agent']}/{e['metric']}", g, now, tol, d,
-                     d <= tol))
+    rows = gate.drift_rows(golden["metrics"], table["value"], prefix="scenario ")
     return pd.DataFrame(rows, columns=["metric", "golden", "now", "tolerance", "delta", "ok"])
 
 

@@ -1,4 +1,5 @@
 import copy
+import json
 import math
 import re
 import subprocess
@@ -96,8 +97,17 @@ def test_golden_tolerances_follow_the_rule(check_cfg, tmp_path):
     cfg["solver"]["t_end"] = 8.0  # still covers the baseline's singularity
     path = tmp_path / "golden.json"
     gold = gate.write_golden(cfg, path)
-    assert io.read_json(path)["metrics"] == gold["metrics"]
-    assert gold["statuses"] == {"stppc": "ok", "baseline": "singular"}
+    # NaN (a window a stopped design never reached) round-trips as NaN
+    assert json.dumps(io.read_json(path)["metrics"], sort_keys=True) == \
+        json.dumps(gold["metrics"], sort_keys=True)
+    assert gold["statuses"] == {"stppc": "ok", "baseline": "singular",
+                                "design[lcppc]": "singular", "design[awbs]": "singular",
+                                "design[awbs[lambda_form=linear]]": "singular"}
+    design_gated = {(e["run"], e["metric"]) for e in gold["metrics"]
+                    if e["run"].startswith("design[")}
+    for run in ("design[lcppc]", "design[awbs]", "design[awbs[lambda_form=linear]]"):
+        assert {(run, m) for m in ("status_code", "event_time", "peak_abs_v_after_T_a",
+                                   "control_energy")} <= design_gated
     for e in gold["metrics"]:
         sens = max(d for d in (e["delta_dt"], e["delta_ivp"]) if d is not None)
         assert e["abs_tol"] >= gate.SAFETY * sens

@@ -61,3 +61,24 @@ def test_ten_percent_gain_change_drifts(check_cfg):
                   if s.of == "stppc" and "controller.c" not in s.set}
     assert stppc_runs <= moved
     assert "chain3" not in moved and "ptftc_unsaturated" not in moved
+
+
+def test_every_benchmark_design_is_gated(golden):
+    """Each registered design is gated on the paper scenario (status, stop time and headline
+    metrics, stppc.gate) and in a short scenario it runs through (its equations over the
+    whole horizon)."""
+    from stppc import comparison, layout
+
+    paper = io.read_json(ROOT / "tests" / "golden" / "paper_metrics.json")
+    design_runs = {r.name: r.controller for r in comparison.design_runs(compose_stage("compare"))}
+    gated_controllers = {"stppc", "ptftc"} | set(design_runs.values())
+    assert set(layout.DESIGNS) <= gated_controllers
+    assert set(design_runs) <= set(paper["statuses"])
+    paper_runs = {e["run"] for e in paper["metrics"]}
+    assert set(design_runs) <= paper_runs
+    by = {(e["run"], e["agent"], e["metric"]): e for e in golden["metrics"]}
+    of = {s.of: s.name for s in gate_scenarios.SCENARIOS}
+    for run in design_runs:
+        assert run in of, f"no short scenario of {run}"
+        assert by[(of[run], 0, "status_code")]["value"] == 0.0, f"{of[run]} did not complete"
+        assert (of[run], 1, "rms_tracking_error_after_T_b") in by

@@ -140,3 +140,25 @@ def test_worst_over_agents_and_view():
     np.testing.assert_allclose(view.agents("max_abs_zeta_after_T_b"), [0.01, 0.2])
     assert view.status() == "ok"
     assert view.orders("obs_nrmse") == [1, 2]
+
+
+def test_sat_time_counts_saturated_samples_and_episode_window_keeps_its_tail():
+    """sat_time = (number of saturated samples) x sample interval; the window of episode k
+    (sat_zeta_peak_k, sat_widening_k, sat_utilisation_k) runs from its start to its end plus
+    EPISODE_TAIL_S, inclusive, and no further."""
+    assert metrics.EPISODE_TAIL_S == 1.0
+    sat = ((T >= 1.0) & (T <= 1.5)) | ((T >= 3.5) & (T <= 3.6))
+    n_sat = 51 + 11  # samples 1.00..1.50 and 3.50..3.60
+    zeta = np.full(T.size, 0.01)
+    zeta[np.isclose(T, 2.5)] = 0.4  # inside the first window (1.5 + 1 s, inclusive)
+    zeta[np.isclose(T, 2.51)] = 0.9  # one sample past it
+    half = np.ones(T.size)
+    half[(T >= 2.4) & (T <= 2.5)] = 1.75  # widening reached only in the tail
+    half[(T > 2.5) & (T < 3.0)] = 3.0  # a larger widening just past the window
+    df = metrics.compute(synthetic(T, saturated=sat, zeta=zeta, lower=-half, upper=half),
+                         CFG, run="r")
+    assert value(df, "sat_time") == pytest.approx(n_sat * 0.01, abs=1e-12)
+    assert value(df, "sat_zeta_peak_1") == pytest.approx(0.4)
+    assert value(df, "sat_widening_1") == pytest.approx(0.75)
+    assert value(df, "sat_utilisation_1") == pytest.approx(0.4 / 1.75)
+    assert value(df, "sat_widening_2") == pytest.approx(0.0)
