@@ -3,8 +3,11 @@
 Reads the parquet tables (and run records) of the simulate and compare stages under
 ``results`` and never simulates; draws the paper's eight figures with :mod:`stppc.figures`
 and writes each as PNG (``dpi`` >= 150) and PDF into ``out_dir`` (default
-``reports/build/figures``), plus extras (claim ledger, ablation metrics) when those tables
-exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
+``reports/build/figures``), plus extras (claim ledger, ablation metrics, the benchmark of
+saturation-handling designs: ``extra_designs_tracking`` from the compare stage's
+``designs.parquet`` and ``design_trajectories.parquet``, ``extra_designs_rms`` from the
+robustness stage's ``robustness_design_points.parquet``, of ``robustness_full/`` when that run
+exists, else of ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
 ``out_dir/run.json``.
 
 The stage is keyed by :func:`stage_key`: the sha256 of its input files, its own code (and
@@ -44,11 +47,16 @@ INPUTS = {
     "metrics": ("compare/metrics.parquet",),
     "claims": ("compare/claims.parquet",),
     "ablate": ("ablate/ablation_summary.parquet",),
+    "designs": ("compare/trajectories.parquet", "compare/designs.parquet",
+                "compare/design_trajectories.parquet"),
+    "robustness_designs": ("robustness/robustness_design_points.parquet",),
+    "robustness_full_designs": ("robustness_full/robustness_design_points.parquet",),
 }
 #: Which figures need which inputs.
 NEEDS = {"fig1": "simulate", "fig2": "simulate", "fig3": "simulate", "fig4": "simulate",
          "fig5": "simulate", "fig6": "compare", "fig7": "simulate", "fig8": "simulate",
-         "extra_claims": "claims", "extra_ablation": "ablate"}
+         "extra_claims": "claims", "extra_ablation": "ablate",
+         "extra_designs_tracking": "designs", "extra_designs_rms": "robustness_designs"}
 #: Metrics of the ablation summary drawn as extra figures (when present).
 ABLATION_METRICS = ("max_abs_zeta_after_T_b", "rms_tracking_error_after_T_b",
                     "singularity_time", "obs_nrmse_2", "peak_abs_U_1", "growth_ratio_aux")
@@ -155,7 +163,11 @@ def input_paths(results) -> dict:
 
 #: The run directory (under ``results``) each input group belongs to.
 RUN_OF = {"simulate": "simulate", "compare": "compare", "metrics": "compare",
-          "claims": "compare", "ablate": "ablate"}
+          "claims": "compare", "ablate": "ablate", "designs": "compare",
+          "robustness_designs": "robustness", "robustness_full_designs": "robustness_full"}
+#: Order of the benchmark designs in the designs figures (``stppc.layout.DESIGNS``; not
+#: imported here, it would load numba); labels not listed follow in table order.
+DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
 
 
 def input_problems(results) -> dict:
@@ -224,6 +236,36 @@ def _units(sim_cfg: dict):
     return {"t": "s"}
 
 
+def design_order(labels) -> list:
+    """Design labels in the order of :data:`DESIGN_ORDER`, each reading after its design."""
+    labels = list(dict.fromkeys(labels))
+    rank = {d: k for k, d in enumerate(DESIGN_ORDER)}
+    return sorted(labels, key=lambda lab: (rank.get(lab.split("[")[0], len(rank)),
+                                           labels.index(lab)))
+
+
+def design_tracks(traj, design_traj, designs) -> tuple[dict, dict]:
+    """(label -> trajectory table, label -> singularity time or None) of every design row of
+    ``designs.parquet``, its trajectory taken from the compare stage's trajectory tables by the
+    row's ``run`` (the main runs in ``trajectories.parquet``, the others in
+    ``design_trajectories.parquet``). A label without trajectory rows is left out."""
+    import numpy as np
+    import pandas as pd
+
+    both = pd.concat([traj, design_traj], ignore_index=True)
+    runs = designs.drop_duplicates("label").set_index("label")["run"]
+    st = designs[designs["metric"] == "singularity_time"].set_index("label")["value"]
+    tracks, sing = {}, {}
+    for label in design_order(runs.index):
+        tab = both[both["run"] == runs[label]]
+        if tab.empty:
+            continue
+        tracks[label] = tab
+        t = st.get(label)
+        sing[label] = float(t) if t is not None and np.isfinite(t) else None
+    return tracks, sing
+
+
 def draw(results) -> tuple[dict, dict]:
     """Draw every figure whose inputs exist; returns (name -> Figure, name -> missing reason)."""
     from stppc import figures
@@ -269,6 +311,24 @@ def draw(results) -> tuple[dict, dict]:
             figs["fig6"] = figures.fig6_baseline(st, base, agent, sat["u_min"], sat["u_max"],
                                                  singularity=sing and (sing[0], agent),
                                                  units=_units(cmp_cfg or {"plant": {}}))
+    if have["designs"]:
+        designs = io.read_parquet(r / "compare/designs.parquet")
+        tracks, sing = design_tracks(io.read_parquet(r / "compare/trajectories.parquet"),
+                                     io.read_parquet(r / "compare/design_trajectories.parquet"),
+                                     designs)
+        if tracks:
+            cfg_ = io.read_json(r / "compare/run.json").get("config") or {"plant": {}}
+            t_end = (cfg_.get("solver") or {}).get("t_end")
+            figs["extra_designs_tracking"] = figures.fig_designs_tracking(
+                tracks, sing, units=_units(cfg_), t_end=t_end)
+        else:
+            missing["extra_designs_tracking"] = "no design run has trajectory rows"
+    if have["robustness_full_designs"] or have["robustness_designs"]:
+        sub = "robustness_full" if have["robustness_full_designs"] else "robustness"
+        pts = io.read_parquet(r / sub / "robustness_design_points.parquet")
+        figs["extra_designs_rms"] = figures.fig_designs_rms(
+            pts, order=design_order(pts["controller"]))
+        missing.pop("extra_designs_rms", None)
     if have["claims"]:
         figs["extra_claims"] = figures.fig_claims(io.read_parquet(r / "compare/claims.parquet"))
     if have["ablate"]:

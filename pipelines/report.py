@@ -13,8 +13,9 @@ manifest and copied into the record (``report.json``, key ``scenario``).
 
 Keyed like the figures stage (:func:`pipelines.figures.stage_key`): the sha256 of every input
 (tables, figure PNGs, the figures' run record, the reconstruction notes, the benchmark and
-robustness tables when present), of the scenario table, and of the notebook and this module.
-An unchanged key with an intact HTML file reuses the report and writes nothing.
+robustness tables when present, the tolerance gate's golden files), of the scenario table,
+and of the notebook and this module. An unchanged key with an intact HTML file reuses the
+report and writes nothing.
 """
 
 from __future__ import annotations
@@ -44,7 +45,15 @@ OFFLINE_TEMPLATE = {"offline.html.j2": (
 REPORT_PACKAGES = ("nbconvert", "nbclient", "jupytext", "pandas", "ipykernel")
 #: Tables under ``results`` the notebook reads (when present).
 TABLES = ("simulate/run.json", "compare/run.json", "compare/claims.parquet",
-          "compare/metrics.parquet", "ablate/ablation_summary.parquet", "ablate/run.json")
+          "compare/metrics.parquet", "compare/designs.parquet",
+          "ablate/ablation_summary.parquet", "ablate/run.json")
+#: The tolerance gate's golden file of the paper scenario (``gate.golden`` of conf/check.yaml)
+#: and the name of the short scenarios' golden file beside it
+#: (``pipelines.check.SCENARIO_GOLDEN``; not imported here, it would load numba). The report's
+#: provenance names the scenarios they cover; a ``golden`` entry of the stage config (not in
+#: conf/report.yaml; the tests set it) points elsewhere.
+GOLDEN = "tests/golden/paper_metrics.json"
+SCENARIO_GOLDEN = "scenario_metrics.json"
 
 
 def record_path(cfg: dict) -> Path:
@@ -58,6 +67,13 @@ def scenario_path(cfg: dict) -> Path:
     return Path(cfg["out"]).with_suffix(".scenario.json")
 
 
+def golden_paths(cfg: dict) -> tuple[Path, Path]:
+    """(paper golden file, scenario golden file) of the tolerance gate."""
+    p = Path(cfg.get("golden") or ROOT / GOLDEN)
+    p = p if p.is_absolute() else ROOT / p
+    return p, p.with_name(SCENARIO_GOLDEN)
+
+
 def inputs(cfg: dict) -> dict:
     """Name -> path of everything the notebook may read."""
     r, fig = Path(cfg["results"]), Path(cfg["figures"])
@@ -69,6 +85,7 @@ def inputs(cfg: dict) -> dict:
         found[f"{sub}/run.json"] = r / sub / tracking.RECORD_NAME
     found["reconstruction"] = Path(cfg["reconstruction"])
     found["bench"] = Path(cfg["bench"])
+    found["golden/paper"], found["golden/scenarios"] = golden_paths(cfg)
     return found
 
 
@@ -89,7 +106,8 @@ def parameters_source(cfg: dict) -> str:
     """The injected-parameters cell: absolute paths, so the kernel's directory is irrelevant."""
     vals = {"RESULTS": cfg["results"], "FIGURES": cfg["figures"],
             "RECONSTRUCTION": cfg["reconstruction"], "BENCH": cfg["bench"],
-            "SCENARIO": scenario_path(cfg)}
+            "SCENARIO": scenario_path(cfg), "GOLDEN": golden_paths(cfg)[0],
+            "GOLDEN_SCENARIOS": golden_paths(cfg)[1]}
     return "\n".join(f"{k} = {str(Path(v).resolve())!r}" for k, v in vals.items())
 
 

@@ -29,6 +29,8 @@ FIGURES = "reports/build/figures"
 RECONSTRUCTION = "reports/reconstruction.md"
 BENCH = "results/bench.parquet"
 SCENARIO = "reports/build/report.scenario.json"
+GOLDEN = "tests/golden/paper_metrics.json"  # the tolerance gate's golden files (make check)
+GOLDEN_SCENARIOS = "tests/golden/scenario_metrics.json"
 
 # %%
 import base64
@@ -326,7 +328,8 @@ for k in range(1, 9):
 # ### Additional figures
 
 # %%
-extras = sorted(FIG.glob("extra_*.png"))
+extras = [p for p in sorted(FIG.glob("extra_*.png"))
+          if not p.stem.startswith("extra_designs_")]  # those: "Saturation-handling designs"
 if not extras:
     display(HTML(missing_box("no extra figures (claims/ablation tables absent)")))
 for p in extras:
@@ -512,6 +515,223 @@ else:
             display(HTML(d.drop(columns=["kind"]).map(fmt).to_html(index=False)))
 
 # %% [markdown]
+# ## Saturation-handling designs compared
+#
+# The benchmark of saturation-handling designs, each on its own prescribed bounds: `stppc`
+# (the paper's method), `ptftc` (the stand-in for the comparison method of ref. [30]), `lcppc`
+# (Bechlioulis and Rovithakis' low-complexity prescribed performance control) and `awbs` (the
+# anti-windup auxiliary system of Chen, Ge and Ren), with `awbs[lambda_form=linear]`, its other
+# reading. On the paper scenario: the compare stage's `designs.parquet` (per-follower values
+# are the worst follower's; a run that stopped is measured up to its stop, `n/a`: a window it
+# never reached). Across the robustness design: `robustness_designs.parquet` (fractions of the
+# Sobol points, with their binomial intervals; RMS over the points where the design
+# completed).
+
+# %%
+designs = load("compare/designs.parquet")
+RBD = R / "robustness_full"  # the directory the figures stage draws extra_designs_rms from
+if not (RBD / "robustness_design_points.parquet").is_file():
+    RBD = R / "robustness"
+rdesigns = (pd.read_parquet(RBD / "robustness_designs.parquet")
+            if (RBD / "robustness_designs.parquet").is_file() else None)
+#: Columns of the leaderboard from designs.parquet: (metric, header).
+PAPER_COLS = (("completed", "completes"), ("singularity_time", "singular at"),
+              ("inside_bounds_after_T_a", "inside own bounds after T_a"),
+              ("max_abs_zeta_after_T_b", "max |zeta| after T_b"),
+              ("rms_tracking_error_after_T_b", "RMS error after T_b"),
+              ("peak_abs_v_after_T_a", "peak |v| after T_a"),
+              ("sat_fraction", "saturated fraction"), ("control_energy", "control energy"))
+#: Columns from robustness_designs.parquet: (outcome, header).
+ROB_COLS = (("completes", "completes"), ("inside_bounds", "inside own bounds after T_a"),
+            ("converged", "converged (max |zeta| <= F_inf after T_b)"),
+            ("rms_tracking_error_after_T_b", "RMS error after T_b, median / p90 (n)"),
+            ("rms_tracking_error_after_T_b_all_completed",
+             "RMS error after T_b, median on the points where every design completed (n)"))
+
+
+def design_labels():
+    """Design labels in the order of designs.parquet, then those only in the robustness table."""
+    out = list(designs["label"].drop_duplicates()) if designs is not None else []
+    if rdesigns is not None:
+        out += [c for c in rdesigns["controller"].drop_duplicates() if c not in out]
+    return out
+
+
+def paper_cell(label, metric):
+    """(text, value) of one design and metric of designs.parquet."""
+    row = designs[(designs["label"] == label) & (designs["metric"] == metric)]
+    if row.empty:
+        return "", None
+    v = float(row["value"].iloc[0])
+    if metric in ("completed", "inside_bounds_after_T_a") and not pd.isna(v):
+        return ("yes" if v == 1.0 else "no"), v
+    if metric == "singularity_time" and pd.isna(v):
+        return "-", v
+    return fmt(v), v
+
+
+def rob_row(label, outcome):
+    if rdesigns is None:
+        return None
+    r = rdesigns[(rdesigns["controller"] == label) & (rdesigns["outcome"] == outcome)]
+    return None if r.empty else r.iloc[0]
+
+
+def rob_cell(label, outcome):
+    """(text, value) of one design and outcome of robustness_designs.parquet (value: the
+    fraction, or the median of an RMS row)."""
+    r = rob_row(label, outcome)
+    if r is None:
+        return "", None
+    if outcome.startswith("rms_"):
+        if outcome.endswith("all_completed"):
+            return f"{fmt(r['median'])} ({int(r['n'])})", float(r["median"])
+        return f"{fmt(r['median'])} / {fmt(r['p90'])} ({int(r['n'])})", float(r["median"])
+    return (f"{r['fraction']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}] "
+            f"({int(r['holds'])} of {int(r['n'])})"), float(r["fraction"])
+
+
+def unit_of(metric):
+    if designs is None:
+        return ""
+    u = designs.loc[designs["metric"] == metric, "unit"]
+    return f" [{u.iloc[0]}]" if len(u) and u.iloc[0] not in ("", "1") else ""
+
+
+def leaderboard_html():
+    head = (['<th rowspan="2">design</th>']
+            + [f'<th colspan="{len(PAPER_COLS)}">paper scenario (designs.parquet)</th>']
+            * (designs is not None)
+            + [(f'<th colspan="{len(ROB_COLS)}">across the robustness design '
+                f'({html.escape(RBD.name)}/robustness_designs.parquet)</th>')]
+            * (rdesigns is not None))
+    sub = ([f"<th>{html.escape(h + unit_of(m))}</th>" for m, h in PAPER_COLS]
+           * (designs is not None)
+           + [f"<th>{html.escape(h + (unit_of('rms_tracking_error_after_T_b') if 'RMS' in h else ''))}"
+              "</th>" for _, h in ROB_COLS] * (rdesigns is not None))
+    body = []
+    for label in design_labels():
+        cells = [f'<td class="design">{html.escape(label)}</td>']
+        parts = ([("paper", m, *paper_cell(label, m)) for m, _ in PAPER_COLS]
+                 if designs is not None else [])
+        parts += ([("robustness", o, *rob_cell(label, o)) for o, _ in ROB_COLS]
+                  if rdesigns is not None else [])
+        for src, key, text, v in parts:
+            val = "" if v is None else repr(float(v))
+            cells.append(f'<td data-source="{src}" data-key="{html.escape(key)}" '
+                         f'data-value="{val}">{html.escape(text)}</td>')
+        body.append(f'<tr data-design="{html.escape(label)}">' + "".join(cells) + "</tr>")
+    return ('<table id="designs-leaderboard" class="designs-leaderboard"><thead><tr>'
+            + "".join(head) + "</tr><tr>" + "".join(sub) + "</tr></thead><tbody>"
+            + "".join(body) + "</tbody></table>")
+
+
+def and_list(items):
+    items = list(items)
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def paper_text():
+    """What designs.parquet says about the paper scenario, sentence by sentence."""
+    val = designs.pivot_table(index="label", columns="metric", values="value",
+                              aggfunc="first", dropna=False)
+    labels = list(designs["label"].drop_duplicates())
+    done = [lab for lab in labels if val.loc[lab, "completed"] == 1.0]
+    out = []
+    out.append(("Runs to the end of the horizon: " + and_list(f"`{d}`" for d in done) + "."
+                ) if done else "No design runs to the end of the horizon.")
+    stopped = []
+    for lab in labels:
+        if lab in done:
+            continue
+        t_s = val.loc[lab, "singularity_time"]
+        if pd.notna(t_s):
+            stopped.append(f"`{lab}` at t = {t_s:.4f} s")
+        else:
+            stopped.append(f"`{lab}` at t = {val.loc[lab, 't_last']:.4f} s (no singularity "
+                           "recorded)")
+    if stopped:
+        out.append("Stops before the end of the horizon, at a bound (singular) unless said "
+                   "otherwise: " + and_list(stopped) + ".")
+    inside = [lab for lab in labels if val.loc[lab, "inside_bounds_after_T_a"] == 1.0]
+    out.append("Stays inside its own bounds after T_a over the whole run: "
+               + (and_list(f"`{d}`" for d in inside) if inside else "none") + ".")
+    return " ".join(out)
+
+
+def robustness_text():
+    """What robustness_designs.parquet says, sentence by sentence."""
+    c = rdesigns[rdesigns["outcome"] == "completes"]
+    labels = list(c["controller"])
+    conf, method = c["confidence"].iloc[0], c["ci_method"].iloc[0]
+    out = [f"Fraction of the {int(c['n'].max())} Sobol points of `{RBD.name}/` where each "
+           f"design completes the run ({conf:.0%} {method} interval): "
+           + and_list(f"`{r.controller}` {r.fraction:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]"
+                      for r in c.itertuples()) + "."]
+    best = c[c["fraction"] == c["fraction"].max()]
+    for r in best.itertuples():
+        over = [o.controller for o in c.itertuples() if o.controller != r.controller
+                and o.ci_high >= r.ci_low and o.ci_low <= r.ci_high]
+        out.append(f"The highest fraction is `{r.controller}`'s; the interval"
+                   + (f"s of {and_list(f'`{o}`' for o in over)} overlap its interval."
+                      if over else " of no other design overlaps its interval."))
+    never = [lab for lab in labels if int(c.set_index("controller").loc[lab, "holds"]) == 0]
+    if never:
+        out.append("Never completes: " + and_list(f"`{d}`" for d in never) + ".")
+    allc = rdesigns[rdesigns["outcome"] == "rms_tracking_error_after_T_b_all_completed"]
+    k = int(allc["n"].max()) if len(allc) else 0
+    unit = unit_of("rms_tracking_error_after_T_b").strip(" []")
+    if k == 0:
+        out.append("No Sobol point has every design completed, so no RMS error is compared on "
+                   "common points.")
+    else:
+        out.append(f"On the {k} Sobol point{'s' if k > 1 else ''} where every design completed, "
+                   f"the median RMS tracking error after T_b ({unit}, worst follower) is: "
+                   + and_list(f"`{r.controller}` {fmt(r.median)}" for r in allc.itertuples())
+                   + ".")
+    return " ".join(out)
+
+
+def designs_figure(name, caption, stage):
+    png = FIG / f"{name}.png"
+    body = (img_tag(png, name, "80%") if png.is_file() else missing_box(
+        f"{name}.png ({fig_rec.get('missing', {}).get(name, 'not drawn')})"))
+    return (f'<figure id="{name}" class="designs-figure">{body}<figcaption>'
+            f"{html.escape(caption)}{diff_box(stage, 'This figure')}</figcaption></figure>")
+
+
+if designs is None and rdesigns is None:
+    display(HTML(missing_box("compare/designs.parquet and robustness/robustness_designs.parquet "
+                             "(compare and robustness stages not run, or run without designs)")))
+else:
+    display(HTML(diff_box("compare", "The paper-scenario columns")
+                 + diff_box("robustness", "The robustness columns")))
+    if designs is None:
+        display(HTML(missing_box("compare/designs.parquet (compare stage not run, or with "
+                                 "designs=false)")))
+    if rdesigns is None:
+        display(HTML(missing_box(f"{RBD.name}/robustness_designs.parquet (robustness stage "
+                                 "not run)")))
+    display(HTML(leaderboard_html()))
+    lines = []
+    if designs is not None:
+        lines.append("- On the paper scenario: " + paper_text())
+    if rdesigns is not None:
+        lines.append("- Across the robustness design: " + robustness_text())
+    display(Markdown("\n".join(lines)))
+display(HTML(designs_figure(
+    "extra_designs_tracking",
+    "Every design on the paper scenario, in the style of Figure 6: the followers' distributed "
+    "errors zeta_i (solid) between each design's own bounds -P_l,i and P_u,i (dashed, same "
+    "colour); red: where a run stopped at a bound (compare stage: trajectories.parquet and "
+    "design_trajectories.parquet).", "compare")))
+display(HTML(designs_figure(
+    "extra_designs_rms",
+    f"RMS tracking error after T_b (worst follower) of each design over the Sobol points where "
+    f"it completed, n of N points in the label ({RBD.name}/robustness_design_points.parquet).",
+    "robustness")))
+
+# %% [markdown]
 # ## Reconstruction choices and assumptions register
 #
 # Rendered from `reports/reconstruction.md`: how each garbled equation was read, the default
@@ -580,6 +800,48 @@ for row in prov:
                  "directory": row.get("path", "")})
 display(HTML(pd.DataFrame(rows).map(fmt).to_html(index=False, classes="provenance",
                                                  table_id="provenance")))
+
+
+def golden_rows():
+    """The scenarios of the tolerance gate's golden files (``make check``): the paper
+    scenario of GOLDEN and each scenario of GOLDEN_SCENARIOS with its ``why``."""
+    rows = []
+    paper = record(GOLDEN)
+    if paper is not None:
+        runs = list(dict.fromkeys(m.get("run") for m in paper.get("metrics", [])))
+        rows.append({"scenario": "paper scenario (Section 4)",
+                     "runs": ", ".join(str(r) for r in runs),
+                     "why": str(paper.get("about", "")).split(";")[0],
+                     "golden metrics": len(paper.get("metrics", [])),
+                     "file": Path(GOLDEN).name})
+    short = record(GOLDEN_SCENARIOS)
+    if short is not None:
+        count = {}
+        for m in short.get("metrics", []):
+            count[m.get("run")] = count.get(m.get("run"), 0) + 1
+        sc = short.get("scenarios")
+        if isinstance(sc, dict):
+            items = list(sc.items())
+        elif isinstance(sc, list):
+            items = [(e.get("name"), e) if isinstance(e, dict) else (e, {}) for e in sc]
+        else:
+            items = [(name, {}) for name in count]
+        for name, info in items:
+            info = info if isinstance(info, dict) else {}
+            rows.append({"scenario": name, "runs": info.get("of", ""),
+                         "why": info.get("why", ""), "golden metrics": count.get(name, 0),
+                         "file": Path(GOLDEN_SCENARIOS).name})
+    return rows
+
+
+gold = golden_rows()
+if gold:
+    display(Markdown(f"**Golden scenarios of the tolerance gate** (`make check`; "
+                     f"{len(gold)} scenarios, from the committed golden files):"))
+    display(HTML(pd.DataFrame(gold).map(fmt).to_html(index=False, classes="golden",
+                                                     table_id="golden-scenarios")))
+else:
+    display(HTML(missing_box(f"the golden files {GOLDEN}, {GOLDEN_SCENARIOS}")))
 pk = (sim_rec or cmp_rec or {}).get("packages") or tracking.package_versions()
 display(Markdown("**Package versions** (of the simulate run): "
                  + ", ".join(f"{k} {v}" for k, v in sorted(pk.items()))))

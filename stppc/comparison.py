@@ -19,8 +19,9 @@ F_inf, T_b, ...) applies to all of them. :func:`designs_table` summarises them.
 
 Outputs (``out_dir``): ``trajectories.parquet`` (the two main runs, with ``run, controller,
 variant`` in front of the trajectory columns), ``metrics.parquet`` (every run of :func:`plan`),
-``claims.parquet``, ``designs.parquet`` (one row per design and metric) and ``run.json``
-(written last).
+``claims.parquet``, ``designs.parquet`` (one row per design and metric),
+``design_trajectories.parquet`` (the trajectories of the design runs that are not main runs:
+lcppc, awbs and its readings; :func:`design_trajectories`) and ``run.json`` (written last).
 """
 
 from __future__ import annotations
@@ -301,6 +302,25 @@ def trajectories(comp: Comparison) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
+def design_trajectories(comp: Comparison) -> pd.DataFrame:
+    """Trajectories of the design runs of :func:`design_runs` (not the two main runs, whose
+    trajectories are in ``trajectories.parquet``), with the columns of ``trajectories.parquet``:
+    ``run`` is the run's name, the ``run`` of its rows in ``designs.parquet``
+    (``design[awbs[lambda_form=linear]]``), ``controller`` the design and ``variant``
+    ``design`` or the reading (``lambda_form=linear``), so that :func:`design_label` of the
+    pair is the row's ``label`` there. A run that stopped early has its samples up to the stop."""
+    parts = []
+    for r in comp.designs:
+        df = trajectories_table(r.result, run=r.name)
+        df.insert(1, "controller", r.controller)
+        df.insert(2, "variant", r.variant)
+        parts.append(df)
+    return pd.concat(parts, ignore_index=True)
+
+
+DESIGN_TRAJECTORIES_FILE = "design_trajectories.parquet"
+
+
 def compare_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run the comparison and commit its tables and ``run.json`` as the run ``out_dir``
     (:func:`stppc.tracking.tracked_run`); a finished identical run there that verifies is
@@ -323,6 +343,7 @@ def _compare_into(cfg: dict, staging) -> tuple[str, dict]:
     designs = designs_table(comp)
     if comp.designs:
         staging.write_parquet(designs, "designs.parquet")
+        staging.write_parquet(design_trajectories(comp), DESIGN_TRAJECTORIES_FILE)
     base = comp.run(BASELINE_RUN).result
     stppc = comp.run(STPPC_RUN).result
     runs = {r.name: {"controller": r.controller, "variant": r.variant, "role": r.role,

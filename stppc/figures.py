@@ -19,8 +19,12 @@ Figures (paper numbering, Section 4):
 7. :func:`fig7_observer` composite-disturbance estimate against the true value (eq. 18);
 8. :func:`fig8_auxiliary` auxiliary states L_j, U_j (eq. 9).
 
-Extras: :func:`fig_claims` (the claim ledger) and :func:`fig_ablation` (one metric across the
-ablation variants).
+Extras: :func:`fig_claims` (the claim ledger), :func:`fig_ablation` (one metric across the
+ablation variants), and the benchmark of saturation-handling designs: :func:`fig_designs_tracking`
+(in the style of Figure 6: every design's tracking errors and own bounds on the paper scenario,
+gids ``"zeta"``, ``"bound"``, ``"singularity"``) and :func:`fig_designs_rms` (the RMS tracking
+error after T_b of every design across the robustness design's points, gids ``"rms_box"``,
+``"rms_point"``, ``"never"``).
 """
 
 from __future__ import annotations
@@ -473,4 +477,158 @@ def fig_ablation(summary: pd.DataFrame, metric: str, label_col: str = "variant",
         unit = d["unit"].iloc[0] if "unit" in d.columns and len(d) else ""
         ax.set_xlabel(f"{metric}" + (f" [{unit}]" if unit else ""))
         ax.set_title(f"Ablation: {metric}")
+    return fig
+
+
+# --------------------------------------------------------------------------- designs
+
+def _last_stop_agent(d: pd.DataFrame):
+    """The follower nearest its bound at a run's last sample (smallest ``margin``): the one
+    that met it when the run stopped singular; None without a ``margin`` column."""
+    if "margin" not in d.columns or d.empty:
+        return None
+    last = d[d["t"] == d["t"].max()]
+    m = last["margin"].to_numpy(dtype=float)
+    if not np.isfinite(m).any():
+        return None
+    return int(last["agent"].to_numpy()[int(np.nanargmin(m))])
+
+
+def fig_designs_tracking(trajs: dict, singular: dict | None = None, units=PENDULUM_UNITS,
+                         t_end: float | None = None):
+    """The benchmark of saturation-handling designs in the style of Figure 6: one panel per
+    design, each follower's distributed error zeta_i (solid) between that design's own bounds
+    -P_l,i and P_u,i (dashed, same colour), and a run that stopped at a bound marked.
+
+    Parameters
+    ----------
+    trajs : dict
+        Design label -> its trajectory table (columns of ``trajectories.parquet``), in panel
+        order.
+    singular : dict or None
+        Design label -> the time its run stopped singular (a barrier met), absent or None for
+        a run that completed. Marked by a vertical line (gid ``"singularity"``) and a cross on
+        the follower nearest its bound at the last sample.
+    t_end : float or None
+        Right end of the shared time axis (default the longest run's last sample), so an early
+        stop shows as such.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``len(trajs)`` axes; per axes one line per follower with gid ``"zeta"`` and two with
+        gid ``"bound"``.
+    """
+    singular = singular or {}
+    names = list(trajs)
+    if not names:
+        raise ValueError("no design trajectories to draw")
+    if t_end is None:
+        t_end = max(float(tab["t"].max()) for tab in trajs.values())
+    with style():
+        fig, axes = _figure(len(names), 1, size=(8.0, 1.9 * len(names) + 0.9), sharex=True)
+        for row, name in enumerate(names):
+            ax, tab = axes[row, 0], trajs[name]
+            zs = []
+            for k, a in enumerate(agents_of(tab)):
+                d = one_agent(tab, a)
+                c = f"C{k}"
+                ax.plot(d["t"], d["upper"], color=c, ls="--", lw=0.8, alpha=0.7, gid="bound",
+                        label=f"$P_{{u,{a}}}$, $-P_{{l,{a}}}$" if row == 0 else "_nolegend_")
+                ax.plot(d["t"], d["lower"], color=c, ls="--", lw=0.8, alpha=0.7, gid="bound",
+                        label="_nolegend_")
+                ax.plot(d["t"], d["zeta"], color=c, lw=1.2, gid="zeta",
+                        label=rf"$\zeta_{{{a}}}$" if row == 0 else "_nolegend_")
+                zs.append(d[["zeta", "lower", "upper"]].to_numpy(dtype=float))
+            # y-range: the errors and the bounds, but bounds far beyond the errors are cut
+            z = np.concatenate(zs)
+            zlo, zhi = float(np.nanmin(z[:, 0])), float(np.nanmax(z[:, 0]))
+            span = max(zhi - zlo, 1e-3)
+            blo = float(np.nanmin(z[:, 1])) if np.isfinite(z[:, 1]).any() else zlo
+            bhi = float(np.nanmax(z[:, 2])) if np.isfinite(z[:, 2]).any() else zhi
+            ax.set_ylim(max(min(blo, zlo), zlo - 2.0 * span) - 0.05 * span,
+                        min(max(bhi, zhi), zhi + 2.0 * span) + 0.05 * span)
+            t_s = singular.get(name)
+            status = "completed" if t_s is None else f"stopped singular at $t$ = {t_s:.4f} s"
+            ax.set_title(f"{name}: {status}", loc="left")
+            if t_s is not None:
+                ax.axvline(t_s, color=SING_COLOR, lw=1.4, gid="singularity",
+                           label="singularity (run stopped)")
+                a_s = _last_stop_agent(tab)
+                if a_s is not None:
+                    last = one_agent(tab, a_s).iloc[-1]
+                    ax.plot([last["t"]], [last["zeta"]], marker="X", ms=9, color=SING_COLOR,
+                            ls="none", gid="singularity", label="_nolegend_")
+            ax.set_ylabel(rf"$\zeta_i${_unit(units, 'y')}")
+            ax.set_xlim(0.0, t_end)
+        handles, labels_ = [], []
+        for ax in axes[:, 0]:
+            h, lab = ax.get_legend_handles_labels()
+            for hh, ll in zip(h, lab):
+                if ll not in labels_:
+                    handles.append(hh)
+                    labels_.append(ll)
+        fig.legend(handles, labels_, loc="outside right upper", fontsize=7)
+        _tlabel(axes[-1, 0], units)
+    return fig
+
+
+def fig_designs_rms(points: pd.DataFrame, order=None, value_col: str = "rms",
+                    unit: str = "rad"):
+    """The RMS tracking error after T_b of each design across the robustness design's points:
+    a box (median, quartiles, whiskers to 1.5 IQR) and every value (dots) over the points
+    where the design completed, one row per design, labelled with n of N points. A design that
+    never completed has no box but the text "never completed" (gid ``"never"``).
+
+    Parameters
+    ----------
+    points : DataFrame
+        Rows of ``robustness_design_points.parquet`` (``controller`` the design label,
+        ``completes``, ``rms``); rows whose ``design`` is not ``sobol`` (the default point) are
+        left out when that column is present.
+    order : sequence of str or None
+        Design labels in row order (top first); default their order in ``points``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes; y tick labels ``<design> (n=<k> of <N>)``.
+    """
+    s = points[points["design"] == "sobol"] if "design" in points.columns else points
+    names = list(order) if order is not None else list(dict.fromkeys(s["controller"]))
+    with style():
+        fig, axes = _figure(size=(7.0, 0.55 * len(names) + 1.3))
+        ax = axes[0, 0]
+        ticks, vals_all = [], []
+        for k, name in enumerate(names):
+            y = len(names) - 1 - k
+            d = s[s["controller"] == name]
+            r = d.loc[d["completes"].astype(bool), value_col].to_numpy(dtype=float)
+            r = r[np.isfinite(r)]
+            ticks.append(f"{name} (n={r.size} of {len(d)})")
+            if r.size == 0:
+                ax.text(0.02, y, f"never completed ({len(d)} points)", va="center",
+                        transform=ax.get_yaxis_transform(), fontsize=8, color=SING_COLOR,
+                        gid="never")
+                continue
+            vals_all.append(r)
+            bp = ax.boxplot([r], positions=[y], orientation="horizontal", widths=0.5,
+                            patch_artist=True, showfliers=False, manage_ticks=False)
+            for b in bp["boxes"]:
+                b.set(facecolor="#9ecae1", alpha=0.8, gid="rms_box")
+            for med in bp["medians"]:
+                med.set(color="0.1", lw=1.6)
+            jitter = (np.arange(r.size) % 5 - 2) * 0.05
+            ax.plot(r, y + jitter, ls="none", marker="o", ms=3, color="#0072B2", alpha=0.7,
+                    gid="rms_point", label="_nolegend_")
+        if vals_all:
+            v = np.concatenate(vals_all)
+            pos = v[v > 0]
+            if pos.size and pos.max() / pos.min() > 10:
+                ax.set_xscale("log")
+        ax.set_yticks(range(len(names)))
+        ax.set_yticklabels(ticks[::-1], fontsize=8)
+        ax.set_ylim(-0.6, len(names) - 0.4)
+        ax.set_xlabel(f"RMS tracking error after $T_b$, worst follower [{unit}]")
+        ax.set_title("Designs across the robustness points where each completed")
     return fig

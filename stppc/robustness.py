@@ -36,6 +36,9 @@ Results
     T_a, and reaches max|zeta| <= F_inf after T_b (binomial intervals as ``fractions``), and
     the median and 90th percentile of its RMS tracking error after T_b over the points where
     it completed;
+``design_points`` (``robustness_design_points.parquet``)
+    the per-point rows behind ``designs``: one row per design point (Sobol and the default
+    point) and design label, with the run's status and its outcomes (:func:`design_outcome`);
 ``calibration``
     the values of the unknowns, inside their ranges, that best match what the paper reports in
     numbers: saturation starting near 7 s and 12 s (follower 1, Figure 3), the error inside
@@ -1118,6 +1121,7 @@ class Robustness:
     sampling_check: dict
     timings: dict
     designs: pd.DataFrame | None = None  # design_fractions()
+    design_points: pd.DataFrame | None = None  # design_points_table()
 
 
 def compute(cfg: dict) -> Robustness:
@@ -1161,16 +1165,32 @@ def compute(cfg: dict) -> Robustness:
     defaults = default_values(cfg, params)
     table = calibration_table(params, defaults, cal, samples, units, th)
     dfrac = design_fractions(pd.DataFrame(drows), s.confidence, s.ci_method)
-    return Robustness(samples, frac, sens, table, cal, check, timings, dfrac)
+    return Robustness(samples, frac, sens, table, cal, check, timings, dfrac,
+                      design_points_table(drows))
 
 
 FILES = ("samples.parquet", "robustness.parquet", "sensitivity.parquet", "calibration.parquet")
 DESIGNS_FILE = "robustness_designs.parquet"
+DESIGN_POINTS_FILE = "robustness_design_points.parquet"
+#: Columns of ``robustness_design_points.parquet`` (the rows of :func:`_design_rows`).
+DESIGN_POINT_COLUMNS = ("sample", "design", "controller", "status", "completes",
+                        "inside_bounds", "converged", "rms")
+
+
+def design_points_table(rows: list[dict]) -> pd.DataFrame:
+    """``robustness_design_points.parquet``: the rows of :func:`_design_rows` of every point
+    (``design`` ``sobol`` or ``default``; ``controller`` the design label, as in
+    ``robustness_designs.parquet``), in sweep order, with fixed column types."""
+    df = pd.DataFrame(rows, columns=list(DESIGN_POINT_COLUMNS))
+    return df.astype({"sample": np.int64, "design": str, "controller": str, "status": str,
+                      "completes": bool, "inside_bounds": bool, "converged": bool,
+                      "rms": np.float64})
 
 
 def robustness_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run the robustness analysis and commit ``samples.parquet``, ``robustness.parquet``,
-    ``sensitivity.parquet``, ``calibration.parquet`` and ``run.json`` as the run
+    ``sensitivity.parquet``, ``calibration.parquet``, ``robustness_designs.parquet``,
+    ``robustness_design_points.parquet`` and ``run.json`` as the run
     ``out_dir`` (:func:`stppc.tracking.tracked_run`); a finished identical run there that
     verifies is reused (``force=true`` recomputes)."""
     return tracking.tracked_run("robustness", cfg, out_dir, _robustness_into, overrides,
@@ -1189,6 +1209,7 @@ def _robustness_into(cfg: dict, staging) -> tuple[str, dict]:
     for name, df in zip(FILES, (rob.samples, rob.fractions, rob.sensitivity, rob.calibration)):
         staging.write_parquet(df, name)
     staging.write_parquet(rob.designs, DESIGNS_FILE)
+    staging.write_parquet(rob.design_points, DESIGN_POINTS_FILE)
     s = settings_of(cfg)
     dec = deciders(rob.sensitivity)
     n_designs = len(design_configs(simulation_config(cfg)))

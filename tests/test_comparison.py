@@ -92,3 +92,30 @@ def test_cli_writes_stage_and_rejects_bad_input(tmp_path):
     assert p.returncode == 2
     assert "saturation.u_max" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert not bad.exists()
+
+
+def test_stage_writes_design_trajectories_listed_in_the_record(stage_dir, capsys):
+    """The benchmark designs that are not main runs get their trajectories, with the columns of
+    trajectories.parquet and the ``run`` of their designs.parquet rows; the file is in the
+    record's manifest, so reuse verifies it byte for byte."""
+    from stppc import store
+
+    out, rec = stage_dir
+    main = io.read_parquet(out / "trajectories.parquet")
+    dt = io.read_parquet(out / comparison.DESIGN_TRAJECTORIES_FILE)
+    assert list(dt.columns) == list(main.columns)
+    designs = io.read_parquet(out / "designs.parquet")
+    extra = designs[~designs["run"].isin(main["run"].unique())]
+    assert list(dt["run"].drop_duplicates()) == list(extra["run"].drop_duplicates())
+    labels = extra.drop_duplicates("run").set_index("run")["label"]
+    for (run, ctrl, var), d in dt.groupby(["run", "controller", "variant"], sort=False):
+        assert comparison.design_label(comparison.Run(run, ctrl, var, {})) == labels[run]
+        t_last = designs[(designs["run"] == run) & (designs["metric"] == "t_last")]["value"]
+        assert d["t"].max() == pytest.approx(float(t_last.iloc[0]))
+    assert comparison.DESIGN_TRAJECTORIES_FILE in rec["files"]
+    assert not store.verify(out)
+    from stppc import runs
+
+    assert runs.main(["show", str(out)]) == 0
+    files = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("files"))
+    assert comparison.DESIGN_TRAJECTORIES_FILE in files.split()

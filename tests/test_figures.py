@@ -199,3 +199,121 @@ def test_baseline_singularity_from_metrics_or_record():
     assert baseline_singularity(None, rec) == (6.9, 1)
     ok = {"runs": {"baseline": {"controller": "ptftc", "variant": "default", "status": "ok"}}}
     assert baseline_singularity(m.iloc[:0], ok) is None
+
+
+# --------------------------------------------------------------------------- designs
+
+DESIGNS = ["stppc", "ptftc", "lcppc", "awbs", "awbs[lambda_form=linear]"]
+
+
+def design_tracks():
+    """Five designs on 3 followers: stppc and awbs complete, the others stop at 1.2, 0.4 and
+    1.6 s with follower 2 nearest its bound (smallest margin) at the stop."""
+    stops = {"ptftc": 1.2, "lcppc": 0.4, "awbs[lambda_form=linear]": 1.6}
+    tracks = {}
+    for name in DESIGNS:
+        tab = synthetic(3, t=T[T <= stops.get(name, T[-1]) + 1e-12])
+        tab["margin"] = np.where(tab["agent"] == 2, 0.01, 0.5)
+        tracks[name] = tab
+    return tracks, {n: stops.get(n) for n in DESIGNS}
+
+
+def test_fig_designs_tracking_panel_per_design_with_singularities():
+    tracks, sing = design_tracks()
+    fig = figures.fig_designs_tracking(tracks, sing, t_end=2.0)
+    assert len(fig.axes) == len(DESIGNS)
+    for ax, name in zip(fig.axes, DESIGNS):
+        assert ax.get_title(loc="left").startswith(f"{name}: ")
+        assert gid_count(ax, "zeta") == 3 and gid_count(ax, "bound") == 6  # per follower
+        zeta = [ln for ln in ax.get_lines() if ln.get_gid() == "zeta"]
+        np.testing.assert_allclose(zeta[1].get_ydata(), one(tracks[name], 2)["zeta"],
+                                   atol=0)
+        marks = [ln for ln in ax.get_lines() if ln.get_gid() == "singularity"]
+        if sing[name] is None:
+            assert not marks and "completed" in ax.get_title(loc="left")
+        else:  # a vertical line at the stop and a cross on follower 2's last error
+            assert len(marks) == 2 and f"{sing[name]:.4f}" in ax.get_title(loc="left")
+            line = next(m for m in marks if m.get_marker() != "X")
+            np.testing.assert_allclose(line.get_xdata(), [sing[name]] * 2, atol=1e-12)
+            x = next(m for m in marks if m.get_marker() == "X")
+            last = one(tracks[name], 2).iloc[-1]
+            np.testing.assert_allclose([x.get_xdata()[0], x.get_ydata()[0]],
+                                       [last["t"], last["zeta"]], atol=0)
+        assert ax.get_xlim() == (0.0, 2.0)  # an early stop shows as such
+    legend = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert legend.count("singularity (run stopped)") == 1 and r"$\zeta_{3}$" in legend
+
+
+def one(tab, agent):
+    return tab[tab["agent"] == agent].sort_values("t")
+
+
+def test_fig_designs_rms_counts_and_a_design_that_never_completes():
+    pts = pd.DataFrame({
+        "sample": [0, 1, 2, 3] * 2 + [-1], "design": ["sobol"] * 8 + ["default"],
+        "controller": ["a"] * 4 + ["b"] * 4 + ["a"],
+        "completes": [True, True, False, True] + [False] * 4 + [True],
+        "rms": [0.1, 0.2, np.nan, 0.4] + [np.nan] * 4 + [9.0]})
+    fig = figures.fig_designs_rms(pts)
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["b (n=0 of 4)", "a (n=3 of 4)"]
+    assert sum(1 for p in ax.patches if p.get_gid() == "rms_box") == 1
+    dots = [ln for ln in ax.get_lines() if ln.get_gid() == "rms_point"]
+    assert len(dots) == 1 and sorted(dots[0].get_xdata()) == [0.1, 0.2, 0.4]  # not the default
+    never = [t for t in ax.texts if t.get_gid() == "never"]
+    assert len(never) == 1 and "never completed" in never[0].get_text()
+    assert ax.get_xscale() == "linear"
+    assert figures.fig_designs_rms(pts, order=["b", "a"]).axes[0].get_yticklabels()[0] \
+        .get_text() == "a (n=3 of 4)"
+
+
+def _commit(run_dir, tables: dict, record: dict):
+    from stppc import store
+
+    staging = store.Staging(run_dir, None)
+    for name, df in tables.items():
+        staging.write_parquet(df, name)
+    staging.commit(record)
+
+
+def test_designs_figures_drawn_from_parquet_or_skipped(tmp_path):
+    """The figures stage draws both designs figures from the compare and robustness tables
+    (each design's run found by its ``run`` in designs.parquet) and skips them, with a reason,
+    when a table is absent."""
+    from pipelines.figures import draw
+
+    _, missing = draw(tmp_path / "empty")
+    assert "compare/design_trajectories.parquet" in missing["extra_designs_tracking"]
+    assert "robustness_design_points" in missing["extra_designs_rms"]
+
+    res = tmp_path / "results"
+    tracks, sing = design_tracks()
+    runs = {"stppc": "stppc", "ptftc": "baseline"}
+    rows, main, extra = [], [], []
+    for name in DESIGNS:
+        run = runs.get(name, f"design[{name}]")
+        ctrl, _, var = name.partition("[")
+        tab = tracks[name].copy()
+        tab.insert(0, "run", run)
+        tab.insert(1, "controller", ctrl)
+        tab.insert(2, "variant", var.rstrip("]") or ("default" if name in runs else "design"))
+        (main if name in runs else extra).append(tab)
+        rows.append({"design": ctrl, "label": name, "run": run, "metric": "singularity_time",
+                     "value": np.nan if sing[name] is None else sing[name], "unit": "s",
+                     "aggregate": "run"})
+    _commit(res / "compare", {"trajectories.parquet": pd.concat(main),
+                              "design_trajectories.parquet": pd.concat(extra),
+                              "designs.parquet": pd.DataFrame(rows)},
+            {"config": {"plant": {"kind": "pendulum"}, "solver": {"t_end": 2.0},
+                        "saturation": {"u_min": -20.0, "u_max": 20.0}}})
+    pts = pd.DataFrame({"sample": [0, 0], "design": ["sobol"] * 2, "controller": ["awbs", "stppc"],
+                        "completes": [False, True], "rms": [np.nan, 0.1]})
+    _commit(res / "robustness", {"robustness_design_points.parquet": pts}, {})
+    figs, missing = draw(res)
+    assert "extra_designs_tracking" not in missing and "extra_designs_rms" not in missing
+    tr = figs["extra_designs_tracking"]
+    assert [ax.get_title(loc="left").split(":")[0] for ax in tr.axes] == DESIGNS
+    assert [gid_count(a, "singularity") > 0 for a in tr.axes] == \
+        [sing[n] is not None for n in DESIGNS]
+    ticks = [t.get_text() for t in figs["extra_designs_rms"].axes[0].get_yticklabels()]
+    assert ticks == ["awbs (n=0 of 1)", "stppc (n=1 of 1)"]  # DESIGNS order, top first

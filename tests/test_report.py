@@ -171,3 +171,128 @@ def test_report_says_paper_scenario_only_when_nothing_differs(tmp_path):
     assert "Paper scenario" not in page and "Not the paper scenario" in page
     assert re.search(r"simulate\s*</td>\s*<td><code>saturation.u_max</code></td>\s*<td><code>"
                      r"25.0</code></td>\s*<td><code>17.5</code>", page)
+
+
+def _designs_tables():
+    """designs.parquet and robustness_designs.parquet of three designs (synthetic values):
+    ``b`` stops singular on the paper scenario, ``c`` never completes across the design."""
+    from stppc.comparison import DESIGN_COLUMNS, DESIGN_METRICS
+    from stppc.robustness import design_fractions
+
+    rows = []
+    vals = {"a": {"completed": 1.0, "singularity_time": float("nan"), "t_last": 20.0,
+                  "inside_bounds_after_T_a": 1.0, "rms_tracking_error_after_T_b": 0.125},
+            "b": {"completed": 0.0, "singularity_time": 6.9085, "t_last": 6.908,
+                  "inside_bounds_after_T_a": 0.0, "rms_tracking_error_after_T_b": 0.0203},
+            "c[k=v]": {"completed": 0.0, "singularity_time": 1.7945, "t_last": 1.794,
+                       "inside_bounds_after_T_a": 0.0,
+                       "rms_tracking_error_after_T_b": float("nan")}}
+    for k, (label, m) in enumerate(vals.items()):
+        m = {name: m.get(name, 0.5 + k) for name, *_ in DESIGN_METRICS}
+        for metric, v in m.items():
+            rows.append({"design": label.split("[")[0], "label": label, "run": label,
+                         "metric": metric, "value": v, "unit": "rad" if "rms" in metric else "s",
+                         "aggregate": "run"})
+    designs = pd.DataFrame(rows, columns=DESIGN_COLUMNS)
+    pts = []
+    for k in range(6):
+        for label, ok in (("a", True), ("b", k < 2), ("c[k=v]", False)):
+            pts.append({"sample": k, "design": "sobol", "controller": label,
+                        "status": "ok" if ok else "singular", "completes": ok,
+                        "inside_bounds": ok, "converged": ok and label == "b",
+                        "rms": 0.01 * (k + 1) if ok else float("nan")})
+    return designs, design_fractions(pd.DataFrame(pts))
+
+
+class Leaderboard(HTMLParser):
+    """Rows of the designs leaderboard: design -> {(source, key): (text, value)}."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows, self._row, self._cell = {}, None, None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "tr" and "data-design" in a:
+            self._row = self.rows.setdefault(a["data-design"], {})
+        elif tag == "td" and self._row is not None and "data-key" in a:
+            self._cell = [(a["data-source"], a["data-key"]), "", a["data-value"]]
+
+    def handle_endtag(self, tag):
+        if tag == "td" and self._cell is not None:
+            key, text, v = self._cell
+            self._row[key] = (text.strip(), float(v) if v else None)
+            self._cell = None
+        elif tag == "tr":
+            self._row = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell[1] += data
+
+
+def test_designs_section_leaderboard_and_golden_scenarios(tmp_path):
+    """The section "Saturation-handling designs compared": one leaderboard row per design with
+    the values of designs.parquet and robustness_designs.parquet, text computed from them, the
+    figures (here absent: said so); the provenance names the golden scenarios of the files."""
+    import json
+
+    res, out = tmp_path / "results", tmp_path / "build" / "report.html"
+    designs, rdesigns = _designs_tables()
+    io.write_parquet(designs, res / "compare/designs.parquet")
+    io.write_parquet(rdesigns, res / "robustness/robustness_designs.parquet")
+    golden = tmp_path / "golden"
+    io.write_json({"about": "Golden metrics of the paper scenario; rewritten by make golden",
+                   "metrics": [{"run": "stppc", "metric": "m"}, {"run": "baseline",
+                                                                "metric": "m"}]},
+                  golden / "paper_metrics.json")
+    io.write_json({"scenarios": {"zz_top": {"of": "stppc", "why": "R99: a reading"},
+                                 "qq_short": {"of": "baseline", "why": "no limits"}},
+                   "metrics": [{"run": "zz_top", "metric": "m"}]},
+                  golden / "scenario_metrics.json")
+    from hydra import compose
+
+    with reproduce.hydra_session():
+        sim = reproduce.reference_config("simulate")
+        cfg = plain(compose("report", overrides=[
+            f"results={res}", f"figures={tmp_path / 'figures'}", f"out={out}",
+            f"bench={tmp_path / 'bench.parquet'}"]))
+    io.write_json({"stage": "simulate", "status": "ok", "config": sim, "overrides": []},
+                  res / "simulate/run.json")
+    report_stage({**cfg, "golden": str(golden / "paper_metrics.json")})
+    page = out.read_text()
+    sec = page[page.index("Saturation-handling designs compared"):
+               page.index("Reconstruction choices and assumptions register")]
+
+    board = Leaderboard()
+    board.feed(sec)
+    assert list(board.rows) == ["a", "b", "c[k=v]"]
+    for label, cells in board.rows.items():
+        d = designs[designs["label"] == label].set_index("metric")["value"]
+        for (src, key), (text, v) in cells.items():
+            if src == "paper":
+                assert v == d[key] or (pd.isna(v) and pd.isna(d[key])), (label, key)
+            else:
+                r = rdesigns[(rdesigns["controller"] == label) & (rdesigns["outcome"] == key)]
+                want = r["median"] if key.startswith("rms_") else r["fraction"]
+                want = float(want.iloc[0])
+                assert v == want or (pd.isna(v) and pd.isna(want)), (label, key)
+                if not key.startswith("rms_"):
+                    assert f"({int(r['holds'].iloc[0])} of 6)" in text
+        assert cells[("paper", "completed")][0] == ("yes" if label == "a" else "no")
+    assert board.rows["b"][("paper", "singularity_time")][0] == "6.909"
+    text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", sec))
+    assert "Runs to the end of the horizon: a ." in text
+    assert "b at t = 6.9085 s" in text and "c[k=v] at t = 1.7945 s" in text
+    assert "a 1.000 [" in text and "Never completes: c[k=v] ." in text
+    assert "No Sobol point has every design completed" in text
+    assert "not available: extra_designs_tracking.png" in text
+    assert "not available: extra_designs_rms.png" in text
+
+    prov = page[page.index('id="golden-scenarios"'):]
+    prov = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", prov[: prov.index("</table>")]))
+    gold = json.loads((golden / "scenario_metrics.json").read_text())["scenarios"]
+    for name, info in gold.items():
+        assert f"{name} {info['of']} {info['why']}" in prov
+    assert "paper scenario (Section 4) stppc, baseline Golden metrics of the paper scenario" \
+        in prov

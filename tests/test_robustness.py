@@ -267,10 +267,17 @@ def test_default_verdicts_same_at_fine_and_coarse_output(rcfg, params):
     assert check["verdicts_compared"] == 13  # 6 claims of each controller + claim 4
 
 
-@pytest.mark.slow
-def test_stage_writes_tables_and_reuses_a_finished_run(tmp_path):
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """(config, directory, record) of a finished robustness stage of :data:`SMALL`."""
     cfg = compose_robustness(SMALL)
-    rec = rob.robustness_stage(cfg, tmp_path)
+    out = tmp_path_factory.mktemp("robustness")
+    return cfg, out, rob.robustness_stage(cfg, out)
+
+
+@pytest.mark.slow
+def test_stage_writes_tables_and_reuses_a_finished_run(small_run):
+    cfg, tmp_path, rec = small_run
     assert rec["status"] == "ok" and rec["n_samples"] == 8
     files = {p.name for p in tmp_path.iterdir()}
     assert set(rob.FILES) | {tracking.RECORD_NAME} <= files
@@ -299,6 +306,36 @@ def test_stage_writes_tables_and_reuses_a_finished_run(tmp_path):
     again = rob.robustness_stage(cfg, tmp_path)
     assert again.get("reused") is True
     assert again["config_hash"] == rec["config_hash"]
+
+
+@pytest.mark.slow
+def test_stage_writes_the_design_points_listed_in_the_record(small_run, capsys):
+    """robustness_design_points.parquet: one row per point (Sobol and default) and design,
+    the rows robustness_designs.parquet counts; listed in the record's manifest."""
+    from stppc import runs, store
+
+    _, out, rec = small_run
+    pts = io.read_parquet(out / rob.DESIGN_POINTS_FILE)
+    assert list(pts.columns) == list(rob.DESIGN_POINT_COLUMNS)
+    labels = ["stppc", "ptftc", "lcppc", "awbs", "awbs[lambda_form=linear]"]
+    assert list(pts["controller"].drop_duplicates()) == labels
+    assert len(pts) == len(labels) * (8 + 1)
+    assert set(pts["design"]) == {rob.SOBOL, rob.DEFAULT}
+    assert pts["status"].isin(["ok", "singular", "diverged"]).all()
+    assert (pts["completes"] == (pts["status"] == "ok")).all()
+    assert pts.loc[~pts["completes"], "rms"].isna().all()
+    fr = io.read_parquet(out / rob.DESIGNS_FILE).set_index(["controller", "outcome"])
+    sob = pts[pts["design"] == rob.SOBOL]
+    for label, d in sob.groupby("controller"):
+        for o in rob.DESIGN_OUTCOMES:
+            assert fr.loc[(label, o), "holds"] == d[o].sum() and fr.loc[(label, o), "n"] == 8
+        rms = d.loc[d["completes"], "rms"]
+        med = fr.loc[(label, "rms_tracking_error_after_T_b"), "median"]
+        assert (med == rms.median()) if len(rms) else pd.isna(med)
+    assert rob.DESIGN_POINTS_FILE in rec["files"] and not store.verify(out)
+    assert runs.main(["show", str(out)]) == 0
+    files = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("files"))
+    assert rob.DESIGN_POINTS_FILE in files.split()
 
 
 @pytest.mark.slow
