@@ -173,9 +173,10 @@ def _state(p, rng):
     return x
 
 
-def test_lcppc_kernel_is_the_module_equations():
-    """v of every agent from the kernel equals alpha_n built level by level from
-    stppc.lcppc: e_1 = zeta, xi = e/rho, eps = ln((1+xi)/(1-xi)), alpha = -k eps,
+def test_lcppc_kernel_is_the_published_law():
+    """v of every agent from the kernel equals alpha_n built level by level from the
+    published law (written out in the test): e_1 = zeta, xi = e/rho, eps = ln((1+xi)/(1-xi)),
+    alpha = -k eps,
     e_{j+1} = x_{j+1} - alpha_j (chain of order 3, so that an intermediate level exists)."""
     cfg = design_cfg("lcppc", ["plant=chain3", "controller.k=[1.0,2.0,3.0]",
                                "controller.rho_0=[20.0,30.0]", "controller.rho_inf=[0.5,0.7]",
@@ -190,20 +191,23 @@ def test_lcppc_kernel_is_the_module_equations():
     x = _state(p, np.random.default_rng(3))
     obs = observe_flat(t, x.ravel(), p.n_agents, *p.args(0))
     names = channel_names(p.order)
-    rho_1 = lcppc.performance_function.py_func(t, ctl["F_0"], ctl["F_inf"], ctl["rho_decay"])[0]
+    # the published law written out here, independently of stppc.lcppc: the exponential
+    # performance function, the log transformation 2 artanh(xi), alpha_j = -k_j eps_j
+    def rho_of(r0, rinf):
+        return (r0 - rinf) * math.exp(-ctl["rho_decay"] * t) + rinf
+
+    rho_1 = rho_of(ctl["F_0"], ctl["F_inf"])
     for i in range(p.n_agents):
         e = obs[i, names.index("zeta")]
         rho = rho_1
         a = math.nan
         for j in range(p.order):
             if j > 0:
-                e = lcppc.level_error.py_func(x[i, j], a)
-                rho = lcppc.performance_function.py_func(t, ctl["rho_0"][j - 1],
-                                                         ctl["rho_inf"][j - 1],
-                                                         ctl["rho_decay"])[0]
-            eps = lcppc.transformed_error.py_func(lcppc.normalized_error.py_func(e, rho))
-            a = lcppc.virtual_control.py_func(ctl["k"][j], eps)
-            assert obs[i, names.index(f"Q_{j + 1}")] == pytest.approx(e, rel=1e-13, abs=1e-15)
+                e = x[i, j] - a
+                rho = rho_of(ctl["rho_0"][j - 1], ctl["rho_inf"][j - 1])
+            eps = 2.0 * math.atanh(e / rho)
+            a = -ctl["k"][j] * eps
+            assert obs[i, names.index(f"Q_{j + 1}")] == pytest.approx(e, rel=1e-12, abs=1e-15)
         assert obs[i, names.index("v")] == pytest.approx(a, rel=1e-12)
     # no controller state moves
     dy, _ = rhs_flat(t, x.ravel(), p.n_agents, *p.args(0))
@@ -220,9 +224,11 @@ def test_lcppc_stays_inside_every_level_bound_unsaturated(unsaturated_runs):
 
 
 # ----------------------------------------------------------------------------- awbs
-def test_awbs_lambda_rate_is_the_module_equation():
-    """The rate of lambda (slot U_n) is compensator_rate(lambda, x_n - w_{n,f}, u - v) and Q_n
-    = x_n - w_{n,f} - lambda, for both forms, at a state with |lambda| >= mu."""
+def test_awbs_lambda_rate_is_the_published_equation():
+    """The rate of lambda (slot U_n) is Chen-Ge-Ren's, -c lambda - (|z_n du| + du^2/2)
+    lambda/lambda^2 + du (published) or -c lambda + du (linear), with z_n = x_n - w_{n,f} and
+    du = u - v, and Q_n = x_n - w_{n,f} - lambda (Q_1 .. Q_{n-1} without it), for both forms,
+    at a state with |lambda| >= mu."""
     for form in awbs.LAMBDA_FORMS:
         cfg = design_cfg("awbs", [f"controller.lambda_form={form}"])
         p = build_problem(cfg)
@@ -232,14 +238,24 @@ def test_awbs_lambda_rate_is_the_module_equation():
         x[:, iU + n - 1] = [0.3, -0.2, 0.05]
         obs = observe_flat(0.2, x.ravel(), N, *p.args(0))
         dy = rhs_flat(0.2, x.ravel(), N, *p.args(0))[0].reshape(N, n_states(n))
+        # lambda enters the last coordinate only: Q_1 .. Q_{n-1} do not see it
+        x0 = x.copy()
+        x0[:, iU + n - 1] = 0.0
+        obs0 = observe_flat(0.2, x0.ravel(), N, *p.args(0))
+        names_ = channel_names(n)
+        for j in range(1, n):
+            np.testing.assert_array_equal(obs[:, names_.index(f"Q_{j}")],
+                                          obs0[:, names_.index(f"Q_{j}")])
         names = channel_names(n)
         for i in range(N):
             lam = x[i, iU + n - 1]
             z_n = x[i, n - 1] - x[i, 2 * n - 2]
             du = obs[i, names.index("u")] - obs[i, names.index("v")]
-            want = awbs.compensator_rate.py_func(lam, z_n, du, cfg["controller"]["c_lambda"],
-                                                 cfg["controller"]["mu"],
-                                                 awbs.LAMBDA_FORMS[form])
+            c_l = cfg["controller"]["c_lambda"]
+            # Chen-Ge-Ren's auxiliary system, written out here (|lambda| >= mu at this state)
+            want = (-c_l * lam + du if form == "linear" else
+                    -c_l * lam - (abs(z_n * du) + 0.5 * du * du) / lam + du)
+            assert abs(lam) >= cfg["controller"]["mu"]
             assert dy[i, iU + n - 1] == pytest.approx(want, rel=1e-12)
             assert obs[i, names.index(f"Q_{n}")] == pytest.approx(z_n - lam, rel=1e-12)
 

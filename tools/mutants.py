@@ -25,12 +25,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import queue
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +42,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 FAST_TESTS = ("tests/test_controller.py", "tests/test_observer.py", "tests/test_auxiliary.py",
               "tests/test_baseline.py", "tests/test_leader.py", "tests/test_performance.py",
-              "tests/test_metrics.py", "tests/test_claims.py", "tests/test_claims_thresholds.py")
+              "tests/test_metrics.py", "tests/test_claims.py", "tests/test_claims_thresholds.py",
+              "tests/test_designs.py")
 CACHE_DIR = Path(tempfile.gettempdir()) / "mutants_cache"
 GATE_TIMEOUT_S = 600
 TESTS_TIMEOUT_S = 900
@@ -57,6 +61,7 @@ class Mutant:
 
 C, O, A, B = "stppc/controller.py", "stppc/observer.py", "stppc/auxiliary.py", "stppc/baseline.py"
 P, L, M, CL = "stppc/performance.py", "stppc/leader.py", "stppc/metrics.py", "stppc/claims.py"
+LC, AW, E = "stppc/lcppc.py", "stppc/awbs.py", "stppc/engine.py"
 
 MUTANTS = (
     # ---- controller (eqs. 2, 21, 22, 40, 41, 56, 57, 71, 72)
@@ -174,6 +179,20 @@ MUTANTS = (
            "for run, ids, label in readings]\n            conditional = sorted({i for "
            "ids, _, alt in alternatives if alt.passed",
            "ledger: conditional on the readings that pass instead of those that fail"),
+    # ---- benchmark designs (lcppc: Bechlioulis-Rovithakis; awbs: Chen-Ge-Ren)
+    Mutant("D01", LC, "return (rho_0 - rho_inf) * e + rho_inf, -decay",
+           "return (rho_0 - rho_inf) * e + 0.99 * rho_inf, -decay",
+           "lcppc: rho_inf of the exponential performance function 1 % low"),
+    Mutant("D02", LC, "return math.log((1.0 + xi) / (1.0 - xi))",
+           "return 0.5 * math.log((1.0 + xi) / (1.0 - xi))",
+           "lcppc: transformed error artanh(xi) instead of 2 artanh(xi)"),
+    Mutant("D03", LC, "return x_next - alpha", "return x_next + alpha",
+           "lcppc: next level's error x_{j+1} + alpha_j"),
+    Mutant("D04", AW, "return -c_lam * lam + du", "return -c_lam * lam - du",
+           "awbs (linear reading): sign of Delta u in the rate of lambda"),
+    Mutant("D05", E, "if (aux_on or (awbs_on and j == n - 1)) else 0.0",
+           "if (aux_on or (awbs_on and j == 0)) else 0.0",
+           "awbs: lambda compensates the first error coordinate instead of the last"),
 )
 
 
@@ -284,6 +303,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", help="comma-separated mutant ids")
     ap.add_argument("--out", default="results/mutants.parquet")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                    help="mutants run at once (each in its own copy; numba compiles on one core)")
     a = ap.parse_args(argv)
     check_mutants(MUTANTS)
     chosen = list(MUTANTS)
@@ -310,18 +331,37 @@ def main(argv=None) -> int:
     # one snapshot of the tree for the whole run: edits made meanwhile do not leak in
     snapshot = work / "snapshot"
     make_copy(files, snapshot)
-    try:
-        for m in chosen:
-            row = run_mutant(m, files, work, source=snapshot)
+    # one copy directory per worker, reused for each of its mutants (numba's cache is filed by
+    # source path, so a worker's unmutated kernels compile once)
+    slots: queue.Queue = queue.Queue()
+    for k in range(max(1, a.jobs)):
+        slots.put(work / f"w{k}")
+    lock = threading.Lock()
+    order = {m.id: k for k, m in enumerate(MUTANTS)}
+
+    def one(m: Mutant) -> None:
+        slot = slots.get()
+        try:
+            slot.mkdir(parents=True, exist_ok=True)
+            row = run_mutant(m, files, slot, source=snapshot)
+        finally:
+            slots.put(slot)
+        with lock:
             rows.append(row)
             print(f"{row['mutant_id']}: gate {'caught' if row['caught_by_gate'] else '-'}, "
                   f"tests {'caught' if row['caught_by_tests'] else '-'} ({row['seconds']} s) "
                   f"{row['reason']}", flush=True)
             # written after every mutant, so an interrupted run keeps what it measured
-            pd.DataFrame(rows).to_parquet(out, index=False)
+            pd.DataFrame(sorted(rows, key=lambda r: order[r["mutant_id"]])).to_parquet(
+                out, index=False)
+
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, a.jobs)) as pool:
+            for f in [pool.submit(one, m) for m in chosen]:
+                f.result()
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    table = pd.DataFrame(rows)
+    table = pd.DataFrame(sorted(rows, key=lambda r: order[r["mutant_id"]]))
     print(summary(table))
     print(f"-> {out}")
     return 0
