@@ -35,7 +35,8 @@ A result set built with overrides is never replaced silently: when the run recor
 (:func:`replacement_conflict`) unless ``--replace`` is given.
 
 Exit status: 0 when every available stage finished, 1 when one failed, 2 on bad input or a
-refused replacement.
+refused replacement, 3 when a stage's directory is being written by another process with
+another config (the stages after it are not run: they would read its results).
 """
 
 from __future__ import annotations
@@ -76,7 +77,8 @@ PATH_KEYS = ("results", "figures", "out", "out_dir", "notebook", "reconstruction
 
 @dataclass
 class Outcome:
-    """What one stage did: ``state`` is reused, computed, missing or failed."""
+    """What one stage did: ``state`` is reused, computed, missing, failed or busy (held by
+    another writer with another config)."""
 
     state: str
     where: str = ""
@@ -566,7 +568,9 @@ def reproduce(ctx: Context, only=None) -> dict:
                 raise BadInput(f"{stage}: {exc}") from None
             except BadInput:
                 raise
-            except (StageFailed, RunBusy) as exc:  # one line; the attempt is recorded
+            except RunBusy as exc:  # another writer holds it: later stages would read it
+                o = Outcome("busy", "", str(exc))
+            except StageFailed as exc:  # one line; the attempt is recorded
                 o = Outcome("failed", "", str(exc))
             except Exception as exc:  # noqa: BLE001 - report the failure, run what still can
                 traceback.print_exc()
@@ -575,6 +579,9 @@ def reproduce(ctx: Context, only=None) -> dict:
             outcomes[stage] = o
             line(k, stage, f"{o.state:<8} {dt:6.1f} s  {o.where}"
                  + (f"  ({o.detail})" if o.detail else ""))
+            if o.state == "busy":  # the stages after it build on its results: run none
+                o.extra["not_run"] = [t for t in STAGES[k:] if not only or t in only]
+                break
     return outcomes
 
 
@@ -604,9 +611,16 @@ def summary(ctx: Context, outcomes: dict, wall: float) -> int:
             print(f"  missing figure {name}: {why}")
     for s in failed:
         print(f"  FAILED stage {s}: {outcomes[s].detail}")
+    busy = [s for s, o in outcomes.items() if o.state == "busy"]
+    for s in busy:
+        later = outcomes[s].extra.get("not_run", [])
+        print(f"  BUSY stage {s}: {outcomes[s].detail}"
+              + (f"; not run after it: {', '.join(later)}" if later else ""))
     if missing and not failed:
         print("reproduce: INCOMPLETE (stages missing from this checkout)")
-    return 1 if failed else 0
+    if failed:
+        return 1
+    return 3 if busy else 0
 
 
 def _not_a_directory(path) -> str | None:

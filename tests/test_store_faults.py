@@ -326,3 +326,22 @@ def test_reproduce_killed_before_the_compare_record_never_draws_from_a_mixed_run
     figs = tracking.load_record(build / "figures")
     assert figs["inputs"]["compare/trajectories.parquet"] == store.file_sha256(
         res / "compare" / "trajectories.parquet")
+
+
+def test_reproduce_stops_at_a_stage_held_by_another_writer(tmp_path):
+    """A stage whose directory another process writes with another config stops the driver
+    there (exit 3, the holder named); the stages after it, which would read its results, are
+    not run and write nothing."""
+    results, build = tmp_path / "results", tmp_path / "build"
+    holder = _start(["pipelines.simulate", *SHORT, OTHER, f"out_dir={results / 'simulate'}"],
+                    STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="8")
+    try:
+        _wait_for_holder(results / "simulate")
+        p = _run(["pipelines.reproduce", "--results", str(results), "--build", str(build),
+                  "--only", "simulate,compare", *SHORT])
+    finally:
+        assert holder.wait(timeout=300) == 0, holder.communicate()
+    assert p.returncode == 3, p.stdout + p.stderr
+    assert f"being written by pid {holder.pid}" in p.stdout
+    assert "not run after it: compare" in p.stdout
+    assert not (results / "compare").exists()
