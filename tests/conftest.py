@@ -1,5 +1,7 @@
 import copy
 import os
+import signal
+import threading
 from pathlib import Path
 
 import pytest
@@ -31,3 +33,34 @@ def paper_cfg():
 @pytest.fixture
 def cfg(paper_cfg):
     return copy.deepcopy(paper_cfg)
+
+
+#: Time limit of a test without its own ``time_limit`` mark (s): a hung test fails, CI goes on.
+DEFAULT_TIME_LIMIT_S = 900
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "time_limit(seconds): fail the test (TimeoutError) "
+                            "when it runs longer, instead of hanging")
+
+
+@pytest.fixture(autouse=True)
+def _time_limit(request):
+    """Every test runs under SIGALRM: its ``time_limit`` mark or :data:`DEFAULT_TIME_LIMIT_S`.
+    A loop that misbehaves (an integrator whose step collapses) fails naming the limit."""
+    mark = request.node.get_closest_marker("time_limit")
+    seconds = int(mark.args[0]) if mark else DEFAULT_TIME_LIMIT_S
+    if not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _raise(signum, frame):
+        raise TimeoutError(f"{request.node.nodeid} exceeded its {seconds} s time limit")
+
+    old = signal.signal(signal.SIGALRM, _raise)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)

@@ -5,8 +5,6 @@ closed-form settling time of the predefined-time term, the actuator fault, and t
 engine's stand-in (fixed bounds, no observer, predefined-time terms, fault) at random states."""
 
 import math
-import signal
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -25,21 +23,6 @@ from tests.equation_support import (
 )
 
 RNG_SEED = 30
-
-
-@contextmanager
-def time_limit(seconds):
-    """Fail (TimeoutError) instead of hanging: SIGALRM after ``seconds``."""
-    def _raise(signum, frame):
-        raise TimeoutError(f"test exceeded its {seconds} s time limit")
-
-    old = signal.signal(signal.SIGALRM, _raise)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 _t, _f0, _finf, _tp, _k = sp.symbols("t F_0 F_inf T_p kappa", positive=True)
@@ -116,18 +99,18 @@ def test_predefined_time_term_closed_form():
                                -2 * math.pi / 1.5, rtol=1e-15)
 
 
+@pytest.mark.time_limit(20)
 @pytest.mark.parametrize("g", [0.3, 0.5, 0.8])
 def test_predefined_time_term_settling_time_closed_form(g):
     """Known closed form: the scalar system Q' = -(pi/(g T_p))(sig^(1-g)(Q) + sig^(1+g)(Q))
     reaches 0 from Q_0 at t = int_0^Q0 dQ / |Q'| = (T_p/pi) arctan(Q_0^g) < T_p/2 for every
     Q_0 (predefined time). The quadrature of the code's term must match it to 1e-8."""
     tp = 3.0
-    with time_limit(20):
-        for q0 in (0.01, 0.3, 1.0, 4.0, 50.0):
-            got, _ = quad(lambda q: -1.0 / baseline.predefined_time_term(q, g, tp), 0.0, q0,
-                          epsabs=1e-13, epsrel=1e-11, limit=200)
-            np.testing.assert_allclose(got, tp / math.pi * math.atan(q0**g), rtol=1e-8)
-            assert got < tp / 2
+    for q0 in (0.01, 0.3, 1.0, 4.0, 50.0):
+        got, _ = quad(lambda q: -1.0 / baseline.predefined_time_term(q, g, tp), 0.0, q0,
+                      epsabs=1e-13, epsrel=1e-11, limit=200)
+        np.testing.assert_allclose(got, tp / math.pi * math.atan(q0**g), rtol=1e-8)
+        assert got < tp / 2
 
 
 def test_actuator_fault_closed_form():

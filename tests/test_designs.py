@@ -112,6 +112,7 @@ def test_batch_mixing_designs_equals_single_runs():
         np.testing.assert_array_equal(rb.obs, rs.obs)
 
 
+@pytest.mark.time_limit(120)
 @pytest.mark.parametrize("design", DESIGNS)
 def test_rk4_matches_solve_ivp_unsaturated(design):
     cfg = design_cfg(design, NO_LIMITS)

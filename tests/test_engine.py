@@ -37,6 +37,7 @@ def test_rk4_fourth_order_on_linear_system(cfg):
     np.testing.assert_allclose(ratios, 16.0, rtol=0.1)
 
 
+@pytest.mark.time_limit(120)
 def test_rk4_matches_solve_ivp_unsaturated(cfg):
     cfg["saturation"].update(u_min=-1e9, u_max=1e9)
     cfg["solver"].update(dt=1e-4, sample_dt=1e-3, t_end=4.0)

@@ -5,8 +5,6 @@ convergence at rate k_d for a constant disturbance, and the compiled engine's ob
 and flow at random states against tests/equation_support.py."""
 
 import math
-import signal
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -26,21 +24,6 @@ from tests.equation_support import (
 )
 
 RNG_SEED = 1818
-
-
-@contextmanager
-def time_limit(seconds):
-    """Fail (TimeoutError) instead of hanging: SIGALRM after ``seconds``."""
-    def _raise(signum, frame):
-        raise TimeoutError(f"test exceeded its {seconds} s time limit")
-
-    old = signal.signal(signal.SIGALRM, _raise)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def test_observer_estimate_eq18_closed_form():
@@ -84,6 +67,7 @@ def test_observer_error_dynamics_eq30_for_state_base_j1():
     assert sp.expand(dhat_dot - kd * (D - dh)) == 0
 
 
+@pytest.mark.time_limit(20)
 @pytest.mark.parametrize("kd", [30.0, 50.0, 7.5])
 def test_observer_converges_at_rate_kd_for_constant_disturbance(kd):
     """A constant disturbance D on x' = u + D, observed with eqs. (18)-(20) (z = x,
@@ -99,17 +83,16 @@ def test_observer_converges_at_rate_kd_for_constant_disturbance(kd):
         return u + D, observer.observer_rate(kd, u, dh, 0.0, 0.0, 0.0)
 
     errs = []
-    with time_limit(20):
-        for k in range(601):
-            errs.append(D - observer.observer_estimate(kd, x, f))
-            if k == 600:
-                break
-            k1 = rhs(x, f)
-            k2 = rhs(x + dt / 2 * k1[0], f + dt / 2 * k1[1])
-            k3 = rhs(x + dt / 2 * k2[0], f + dt / 2 * k2[1])
-            k4 = rhs(x + dt * k3[0], f + dt * k3[1])
-            x += dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            f += dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    for k in range(601):
+        errs.append(D - observer.observer_estimate(kd, x, f))
+        if k == 600:
+            break
+        k1 = rhs(x, f)
+        k2 = rhs(x + dt / 2 * k1[0], f + dt / 2 * k1[1])
+        k3 = rhs(x + dt / 2 * k2[0], f + dt / 2 * k2[1])
+        k4 = rhs(x + dt * k3[0], f + dt * k3[1])
+        x += dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        f += dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
     t = np.arange(601) * dt
     errs = np.array(errs)
     np.testing.assert_allclose(errs, D * np.exp(-kd * t), rtol=1e-7, atol=1e-12)
