@@ -24,6 +24,7 @@ from omegaconf import DictConfig
 from pipelines.common import CONF_DIR, ROOT, cli, guarded, overrides, plain
 from stppc import comparison, gate, gate_scenarios, io, tracking
 from stppc.errors import ConfigError
+from stppc.simulate import precompile_orders
 
 ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
 EXIT_DRIFT = 1
@@ -133,6 +134,9 @@ def main(cfg: DictConfig) -> None:
     golden = gate.read_golden(path)
     if golden["config_hash"] != gate.scenario_hash(args):
         print(f"check: the config differs from the golden's (overrides: {overrides()})")
+    # the scenarios' other orders (chain3) compile in a second process meanwhile
+    warm = precompile_orders([r.cfg for r in gate_scenarios.runs(args)],
+                             skip=(int(args["plant"].get("order", 2)),))
     table = gate.drift(golden, comparison.compute(args))
     failing = table[~table["ok"]]
     if failing.empty:
@@ -141,6 +145,7 @@ def main(cfg: DictConfig) -> None:
         print(f"check: DRIFT in {len(failing)} of {len(table)} quantities against {path}")
         print(gate.format_drift(table))
     # the paper table first: its count and header are what make check documents
+    warm.wait()
     scenarios_ok = check_scenarios(args, path)
     if not failing.empty or not scenarios_ok:
         sys.exit(EXIT_DRIFT)

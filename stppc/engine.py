@@ -38,8 +38,10 @@ trajectories are bit-identical to it (tests/test_engine_kernel.py).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import njit, prange
@@ -727,7 +729,34 @@ def rk4_chunk_kernels(n: int):
         (numba prange), ``rk4_chunk_serial`` on one thread.
     """
     order = int(n)
+    with order_cache_dir(order):
+        return _rk4_chunk_kernels(order)
 
+
+@contextlib.contextmanager
+def order_cache_dir(n: int):
+    """Context in which the numba dispatchers created are cached under ``<cache>/order<n>``.
+
+    numba files the compiled versions of one function in one index (by source file, name and
+    line) and names a new version's data file by the next free number it sees in that index.
+    Two processes compiling two orders' kernels at the same time (a sweep over plants, or
+    :func:`stppc.simulate.precompile_orders`) would both see an empty index, both write
+    ``...1.nbc``, and leave an index that points one order at the other order's machine code.
+    One directory per order gives each order its own index, so that cannot happen; processes
+    compiling the same order store the same version under the same name. Without a cache
+    directory (numba's default, beside the sources) nothing changes."""
+    import numba
+
+    base = numba.config.CACHE_DIR
+    if base:
+        numba.config.CACHE_DIR = str(Path(base) / f"order{int(n)}")
+    try:
+        yield
+    finally:
+        numba.config.CACHE_DIR = base
+
+
+def _rk4_chunk_kernels(order: int):
     @njit(parallel=True, **KERNEL_OPTIONS)
     def rk4_chunk(t0, dt, n_steps, stride, k0, k1, gains, agent, scen, flags, dist,
                   indptr, indices, weights, pins, out, status, X):

@@ -184,3 +184,72 @@ def trajectories_table(result: Result, run: str | None = None) -> pd.DataFrame:
     if run is not None:
         df.insert(0, "run", run)
     return df
+
+
+class Precompile:
+    """Worker processes that compile (or load) the RK4 kernels of some system orders while
+    this process goes on; :meth:`wait` blocks until they are done. A worker that fails only
+    costs the time (this process then compiles that order itself on first use), so its output
+    is not shown."""
+
+    def __init__(self, procs: list):
+        self.procs = procs
+
+    def wait(self, timeout: float = 900.0) -> None:
+        import subprocess
+
+        for p in self.procs:
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.procs = []
+
+
+def order_kernels_cached(n: int) -> bool:
+    """Whether the parallel RK4 kernel of order ``n`` is in numba's cache directory (by its
+    index file, :func:`stppc.engine.order_cache_dir`)."""
+    from pathlib import Path
+
+    import numba
+
+    base = numba.config.CACHE_DIR
+    return bool(base) and any(Path(base, f"order{int(n)}").glob("*/*rk4_chunk-*.nbi"))
+
+
+def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
+    """Start one process per system order of the simulation configs ``cfgs`` (not in
+    ``skip``, and not already cached) that compiles its RK4 kernel by running the first config
+    of that order (pass short runs). numba compiles on one core, so a check that needs the n = 2
+    and n = 3 kernels compiles both at once instead of one after the other; each order has its
+    own cache index (:func:`stppc.engine.order_cache_dir`), so the workers cannot overwrite
+    each other's entries."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    first = {}
+    for c in cfgs:
+        first.setdefault(int(c["plant"].get("order", 2)), c)
+    procs = []
+    pkg_parent = str(Path(__file__).parent.parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        filter(None, [pkg_parent, os.environ.get("PYTHONPATH")])), "STPPC_PROGRESS": "0"}
+    for n, c in first.items():
+        if n in skip or order_kernels_cached(n):
+            continue
+        fd, path = tempfile.mkstemp(prefix=f"stppc-precompile-{n}-", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump(c, f)
+        code = ("import json, os, sys\n"
+                "from stppc.scenario import build_problem\n"
+                "from stppc.simulate import run_rk4\n"
+                f"p = {path!r}\n"
+                "cfg = json.load(open(p))\nos.unlink(p)\n"
+                "run_rk4(build_problem(cfg), progress=False)\n")
+        procs.append(subprocess.Popen([sys.executable, "-c", code], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    return Precompile(procs)

@@ -1,4 +1,5 @@
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +145,50 @@ def test_chunked_integration_is_bit_identical_to_one_call(cfg, parallel):
     for chunk in (7, 2435):
         for a, b in zip(ones, run_rk4(batch, parallel=parallel, chunk_steps=chunk)):
             _assert_same_run(a, b)
+
+
+def test_each_order_has_its_own_kernel_cache_index():
+    """numba names a new compiled version by the next free number in the function's index;
+    two processes compiling two orders' kernels at once would both write version 1 into one
+    index and point one order at the other's machine code. Each order's kernels are filed in
+    their own directory, and creating them leaves numba's cache setting as it was."""
+    import numba
+
+    from stppc.engine import rk4_chunk_kernels
+
+    base = numba.config.CACHE_DIR
+    assert base  # set by the package in a source checkout
+    for n in (1, 2, 3):
+        for kern in rk4_chunk_kernels(n):
+            path = Path(kern._cache._cache_path)
+            assert path.parent == Path(base) / f"order{n}", path
+    assert numba.config.CACHE_DIR == base
+
+
+@pytest.mark.time_limit(300)
+def test_precompile_worker_runs_the_order_it_is_given(monkeypatch, paper_cfg):
+    """precompile_orders starts one worker per order not skipped; the worker's run succeeds
+    (it compiles or loads that order's kernel) and removes its config file."""
+    import subprocess
+
+    from stppc import simulate
+
+    started = []
+    real = subprocess.Popen
+
+    def popen(cmd, **kw):
+        kw["stdout"] = kw["stderr"] = subprocess.PIPE
+        p = real(cmd, **kw)
+        started.append(p)
+        return p
+
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    monkeypatch.setattr(simulate, "order_kernels_cached", lambda n: False)
+    short = copy.deepcopy(paper_cfg)
+    short["solver"]["t_end"] = 3.0
+    warm = simulate.precompile_orders([short, short], skip=(3,))
+    assert len(started) == 1  # one worker for order 2, none for the skipped order
+    warm.wait()
+    _, err = started[0].communicate()
+    assert started[0].returncode == 0, err
+    assert simulate.precompile_orders([short], skip=(2,)).procs == []
