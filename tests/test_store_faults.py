@@ -12,9 +12,11 @@ The stages run as users run them, through their command lines, on short horizons
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -77,16 +79,30 @@ LEAF_STAGES = {
 OTHER = "saturation.u_max=25"
 
 
+def _in_pairs(fn, items) -> list:
+    """``fn`` over ``items``, two at a time: each kill is its own process over its own
+    directory, and the machine has two cores."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(fn, items))
+
+
 def _kill_everywhere(args, out, tmp_path, good):
-    """Kill ``args`` at each of its write points in turn over ``out``; after each kill
-    ``out`` must be exactly ``good`` (its verified state, or None)."""
+    """Kill ``args`` at each of its write points, each over its own copy of ``out``; after
+    each kill the copy must be exactly ``good`` (its verified state, or None). Returns the
+    points and the killed copies."""
     points = _write_points([*args[:1], *args[1:], f"out_dir={tmp_path / 'count'}"], tmp_path)
     assert any(p.startswith("commit") for p in points), points
-    for k in range(1, len(points) + 1):
-        p = _run([*args, f"out_dir={out}"], STPPC_FAULT=f"kill@{k}")
+    copies = [tmp_path / f"killed{k}" / out.name for k in range(1, len(points) + 1)]
+    for c in copies:  # the good run, byte for byte (its sidecar stays behind)
+        shutil.copytree(out, c, symlinks=True)
+
+    def kill(k):
+        p = _run([*args, f"out_dir={copies[k - 1]}"], STPPC_FAULT=f"kill@{k}")
         assert p.returncode == -signal.SIGKILL, (k, points[k - 1], p.stdout + p.stderr)
-        assert _state(out) == good, f"after a kill at {points[k - 1]}"
-    return points
+        assert _state(copies[k - 1]) == good, f"after a kill at {points[k - 1]}"
+
+    _in_pairs(kill, range(1, len(points) + 1))
+    return points, copies
 
 
 @pytest.mark.parametrize("stage", list(LEAF_STAGES))
@@ -98,11 +114,15 @@ def test_kill_at_every_write_point_keeps_the_old_run_and_resumes_identically(sta
     out = tmp_path / "out"
     assert _run([*args, OTHER, f"out_dir={out}"]).returncode == 0  # a good run, other config
     good = _state(out)
-    points = _kill_everywhere(args, out, tmp_path, good)
+    points, copies = _kill_everywhere(args, out, tmp_path, good)
+    # resume where a killed writer left its staging directory behind
+    left = [c for c in copies if list(store.sidecar(c).glob("staging-*"))]
+    assert left, "no kill left a staging directory"
+    out = left[-1]
     p = _run([*args, f"out_dir={out}"])
     assert p.returncode == 0 and "(reused)" not in p.stdout, p.stdout + p.stderr
     assert _state(out) == _state(ref)  # byte-identical tables to an uninterrupted run
-    assert not list(store.sidecar(out).glob("staging-*"))  # the killed writers' leftovers
+    assert not list(store.sidecar(out).glob("staging-*"))  # the killed writer's leftovers
     assert len(points) >= 3
 
 
@@ -138,7 +158,7 @@ def test_sweep_job_killed_at_every_write_point_resumes_identically(tmp_path):
                 STPPC_FAULT_LOG=str(log)).returncode == 0
     n = len(log.read_text().splitlines())
     assert n >= 5
-    for k in range(1, n + 1):  # each kill point on a fresh sweep, then resumed
+    def kill_and_resume(k):  # each kill point on a fresh sweep, then resumed
         sweep = tmp_path / f"sweep{k}"
         p = _run([*args, f"hydra.sweep.dir={sweep}"], STPPC_FAULT=f"kill@{k}")
         assert p.returncode == -signal.SIGKILL, (k, p.stdout + p.stderr)
@@ -150,6 +170,8 @@ def test_sweep_job_killed_at_every_write_point_resumes_identically(tmp_path):
         assert _state(job) == _state(ref / "aux=off"), k
         assert io.read_parquet(sweep / "ablation_summary.parquet").equals(
             io.read_parquet(ref / "ablation_summary.parquet"))
+
+    _in_pairs(kill_and_resume, range(1, n + 1))
 
 
 def _forked(fn, fault: str | None) -> int:
