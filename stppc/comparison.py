@@ -292,9 +292,13 @@ def designs_table(comp: Comparison) -> pd.DataFrame:
 
 def trajectories(comp: Comparison) -> pd.DataFrame:
     """Trajectories of the two main runs, ``run, controller, variant`` in front."""
+    return _runs_table([comp.run(name) for name in (STPPC_RUN, BASELINE_RUN)])
+
+
+def _runs_table(runs: list) -> pd.DataFrame:
+    """The trajectories of ``runs``, one table, ``run, controller, variant`` in front."""
     parts = []
-    for name in (STPPC_RUN, BASELINE_RUN):
-        r = comp.run(name)
+    for r in runs:
         df = trajectories_table(r.result, run=r.name)
         df.insert(1, "controller", r.controller)
         df.insert(2, "variant", r.variant)
@@ -309,13 +313,7 @@ def design_trajectories(comp: Comparison) -> pd.DataFrame:
     (``design[awbs[lambda_form=linear]]``), ``controller`` the design and ``variant``
     ``design`` or the reading (``lambda_form=linear``), so that :func:`design_label` of the
     pair is the row's ``label`` there. A run that stopped early has its samples up to the stop."""
-    parts = []
-    for r in comp.designs:
-        df = trajectories_table(r.result, run=r.name)
-        df.insert(1, "controller", r.controller)
-        df.insert(2, "variant", r.variant)
-        parts.append(df)
-    return pd.concat(parts, ignore_index=True)
+    return _runs_table(comp.designs)
 
 
 DESIGN_TRAJECTORIES_FILE = "design_trajectories.parquet"

@@ -352,19 +352,22 @@ def fig6_baseline(stppc: pd.DataFrame, baseline: pd.DataFrame, agent: int, u_min
             ax.set_xlim(0.0, t_end)
         if singularity is not None:
             t_s, a_s = singularity
+            last = one_agent(baseline, a_s).iloc[-1]
             for row in (0, 1, 2):
-                ax = axes[row, 1]
-                ax.axvline(t_s, color=SING_COLOR, lw=1.4, gid="singularity",
-                           label=f"singularity $t$ = {t_s:.3f} s (follower {a_s})"
+                _mark_stop(axes[row, 1], t_s, last if row else None,
+                           f"singularity $t$ = {t_s:.3f} s (follower {a_s})"
                            if row == 1 else "_nolegend_")
-            d = one_agent(baseline, a_s)
-            last = d.iloc[-1]
-            for row in (1, 2):
-                axes[row, 1].plot([last["t"]], [last["zeta"]], marker="X", ms=9,
-                                  color=SING_COLOR, ls="none", gid="singularity",
-                                  label="_nolegend_")
         legend_right(axes[1, 1], fontsize=7)
     return fig
+
+
+def _mark_stop(ax, t_s, last=None, label="_nolegend_"):
+    """A run stopped at a bound: a vertical line at ``t_s`` and, given the stopping
+    follower's last sample ``last``, a cross on its zeta there (gid ``"singularity"``)."""
+    ax.axvline(t_s, color=SING_COLOR, lw=1.4, gid="singularity", label=label)
+    if last is not None:
+        ax.plot([last["t"]], [last["zeta"]], marker="X", ms=9, color=SING_COLOR, ls="none",
+                gid="singularity", label="_nolegend_")
 
 
 # --------------------------------------------------------------------------- figure 7
@@ -552,13 +555,9 @@ def fig_designs_tracking(trajs: dict, singular: dict | None = None, units=PENDUL
             status = "completed" if t_s is None else f"stopped singular at $t$ = {t_s:.4f} s"
             ax.set_title(f"{name}: {status}", loc="left")
             if t_s is not None:
-                ax.axvline(t_s, color=SING_COLOR, lw=1.4, gid="singularity",
-                           label="singularity (run stopped)")
                 a_s = _last_stop_agent(tab)
-                if a_s is not None:
-                    last = one_agent(tab, a_s).iloc[-1]
-                    ax.plot([last["t"]], [last["zeta"]], marker="X", ms=9, color=SING_COLOR,
-                            ls="none", gid="singularity", label="_nolegend_")
+                _mark_stop(ax, t_s, None if a_s is None else one_agent(tab, a_s).iloc[-1],
+                           "singularity (run stopped)")
             ax.set_ylabel(rf"$\zeta_i${_unit(units, 'y')}")
             ax.set_xlim(0.0, t_end)
         handles, labels_ = [], []
