@@ -9,11 +9,12 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test bench simulate compare ablate figures report check golden robustness lint clean mutants
+.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness lint clean mutants
 
 help:
 	@echo "make reproduce  - run every stage of the paper reproduction (NAME=, ARGS=, FORCE=1)"
-	@echo "make test       - run the test suite"
+	@echo "make test       - run the test suite (TEST_WORKERS=2)"
+	@echo "make test-fast  - the unit tests only (equations, metrics, claims)"
 	@echo "make bench      - benchmarks -> results/bench.parquet"
 
 $(STAMP): pyproject.toml
@@ -33,8 +34,15 @@ install: $(STAMP)
 reproduce: $(STAMP)
 	$(PY) -m pipelines.reproduce $(if $(NAME),--name $(NAME)) $(if $(filter 1 yes true,$(FORCE)),--replace) $(ARGS)
 
+# the full suite, two workers (one per core), each test file on one worker; the compiled
+# kernels are built once before the workers start (tests/conftest.py)
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+
+# the edit loop: the equation, metric and claim tests (marker unit), in one process
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m unit $(ARGS)
 
 bench: $(STAMP)
 	$(PY) -m stppc.bench

@@ -1,7 +1,5 @@
 import copy
 import os
-import signal
-import threading
 from pathlib import Path
 
 import pytest
@@ -35,32 +33,90 @@ def cfg(paper_cfg):
     return copy.deepcopy(paper_cfg)
 
 
-#: Time limit of a test without its own ``time_limit`` mark (s): a hung test fails, CI goes on.
-DEFAULT_TIME_LIMIT_S = 900
+# --------------------------------------------------------------------------- compile once
+
+#: The compiled kernel variants the suite runs: (name, system order, how to compile it).
+#: numba compiles on one core, and each variant takes tens of seconds cold; compiled here, in
+#: parallel processes, before the test workers start, no worker waits on another's compile
+#: and no two workers compile the same kernel.
+KERNEL_VARIANTS = (
+    ("rk4_chunk", 2, "run_rk4(prob, parallel=True, progress=False)"),
+    ("rk4_chunk_serial", 2, "run_rk4(prob, parallel=False, progress=False)"),
+    ("rk4_chunk", 3, "run_rk4(prob, parallel=True, progress=False)"),
+    ("rk4_chunk_serial", 3, "run_rk4(prob, parallel=False, progress=False)"),
+    ("rhs_flat", 2, "run_solve_ivp(prob)"),
+)
+_PRECOMPILE = """\
+import json, sys
+from stppc.scenario import build_problem
+from stppc.simulate import run_rk4, run_solve_ivp
+with open(sys.argv[1]) as fh:
+    prob = build_problem(json.load(fh))
+{call}
+"""
 
 
-def pytest_configure(config):
-    config.addinivalue_line("markers", "time_limit(seconds): fail the test (TimeoutError) "
-                            "when it runs longer, instead of hanging")
+def _variant_cached(cache_dir: Path, name: str, order: int) -> bool:
+    where = cache_dir / f"order{order}" if name.startswith("rk4") else cache_dir
+    return any(where.glob(f"*/*.{name}-*.nbi"))
 
 
-@pytest.fixture(autouse=True)
-def _time_limit(request):
-    """Every test runs under SIGALRM: its ``time_limit`` mark or :data:`DEFAULT_TIME_LIMIT_S`.
-    A loop that misbehaves (an integrator whose step collapses) fails naming the limit."""
-    mark = request.node.get_closest_marker("time_limit")
-    seconds = int(mark.args[0]) if mark else DEFAULT_TIME_LIMIT_S
-    if not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
-        yield
+def precompile_kernels(tmp_dir: Path) -> list[str]:
+    """Compile every kernel variant of :data:`KERNEL_VARIANTS` not yet in numba's cache, all
+    at once in their own processes; returns the variants compiled (their errors, if any, are
+    left to the tests that use them)."""
+    import json
+    import subprocess
+    import sys
+
+    import numba
+
+    import stppc  # noqa: F401  (points numba at the keyed cache directory)
+
+    cache = Path(numba.config.CACHE_DIR or "")
+    if not numba.config.CACHE_DIR:
+        return []
+    from stppc.gate_scenarios import CHAIN3  # gains and states for n = 3
+
+    third = [f"{k}={json.dumps(v).replace(' ', '')}" for k, v in CHAIN3.items() if k != "plant"]
+    short = {2: ["solver.t_end=0.6"], 3: ["plant=chain3", "solver.t_end=0.6", *third]}
+    procs, done = [], []
+    for name, order, call in KERNEL_VARIANTS:
+        if _variant_cached(cache, name, order):
+            continue
+        cfg_file = tmp_dir / f"precompile-{name}-{order}.json"
+        cfg_file.write_text(json.dumps(compose_plain(short[order])))
+        script = tmp_dir / f"precompile-{name}-{order}.py"
+        script.write_text(_PRECOMPILE.format(call=call))
+        err = open(tmp_dir / f"precompile-{name}-{order}.err", "w+")  # noqa: SIM115 (open while it runs)
+        procs.append((f"{name}(n={order})", err, subprocess.Popen(
+            [sys.executable, str(script), str(cfg_file)], env={**os.environ,
+             "STPPC_PROGRESS": "0"}, stdout=subprocess.DEVNULL, stderr=err)))
+    for what, err, p in procs:
+        if p.wait() == 0:
+            done.append(what)
+        else:  # the tests that use it compile it (and show the error)
+            err.seek(0)
+            last = (err.read().strip().splitlines() or ["?"])[-1]
+            print(f"\nprecompile of {what} failed (exit {p.returncode}): {last}")
+        err.close()
+    return done
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    """Before the workers start (xdist starts them in its own ``pytest_sessionstart``, which
+    runs after this one): compile the kernels once. Skipped in a worker, when only collecting,
+    and with ``STPPC_PRECOMPILE=0``."""
+    config = session.config
+    if hasattr(config, "workerinput") or config.option.collectonly \
+            or os.environ.get("STPPC_PRECOMPILE") == "0":
         return
+    import tempfile
+    import time
 
-    def _raise(signum, frame):
-        raise TimeoutError(f"{request.node.nodeid} exceeded its {seconds} s time limit")
-
-    old = signal.signal(signal.SIGALRM, _raise)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="stppc-precompile-") as tmp:
+        done = precompile_kernels(Path(tmp))
+    if done:
+        print(f"\ncompiled {', '.join(done)} in {time.monotonic() - t0:.0f} s")

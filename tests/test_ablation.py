@@ -4,6 +4,8 @@ from stppc import ablation, io, tracking
 from tests.conftest import compose_plain
 from tests.stage_configs import run_module
 
+pytestmark = [pytest.mark.cli]
+
 SHORT = ["solver.t_end=1.0"]
 
 

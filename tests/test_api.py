@@ -14,6 +14,8 @@ import stppc
 from stppc import config, tracking
 from stppc.errors import ConfigError
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -21,6 +21,8 @@ from tests.equation_support import (
     variant,
 )
 
+pytestmark = [pytest.mark.unit]
+
 RNG_SEED = 99
 
 

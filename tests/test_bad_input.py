@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 X0 = "[[0.9,0.1],[0.8,0.1],[0.95,0.05]]"
 

@@ -22,6 +22,8 @@ from tests.equation_support import (
     variant,
 )
 
+pytestmark = [pytest.mark.unit]
+
 RNG_SEED = 30
 
 
@@ -99,7 +101,7 @@ def test_predefined_time_term_closed_form():
                                -2 * math.pi / 1.5, rtol=1e-15)
 
 
-@pytest.mark.time_limit(20)
+@pytest.mark.timeout(20)
 @pytest.mark.parametrize("g", [0.3, 0.5, 0.8])
 def test_predefined_time_term_settling_time_closed_form(g):
     """Known closed form: the scalar system Q' = -(pi/(g T_p))(sig^(1-g)(Q) + sig^(1+g)(Q))

@@ -6,6 +6,8 @@ import pytest
 from stppc import claims, comparison
 from tests.stage_configs import compose_stage
 
+pytestmark = [pytest.mark.unit]
+
 
 @pytest.fixture(scope="module")
 def compare_cfg():

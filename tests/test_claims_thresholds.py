@@ -13,6 +13,8 @@ import pytest
 from stppc import claims
 from stppc.metrics import View
 
+pytestmark = [pytest.mark.unit]
+
 CTL = {"T_a": 0.56, "T_b": 3.0, "F_inf": 0.05, "F_0": 5.0}
 TH = claims.Thresholds()
 EPS = 1e-9  # far below any metric's resolution, far above round-off of these numbers

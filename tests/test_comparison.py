@@ -6,6 +6,8 @@ from stppc import claims, comparison, io, tracking
 from stppc.errors import ConfigError
 from tests.stage_configs import compose_stage, run_module
 
+pytestmark = [pytest.mark.cli]
+
 
 @pytest.fixture(scope="module")
 def compare_cfg():

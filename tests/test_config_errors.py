@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

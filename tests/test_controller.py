@@ -22,6 +22,8 @@ from tests.equation_support import (
     variant,
 )
 
+pytestmark = [pytest.mark.unit]
+
 RNG_SEED = 20250816
 
 

@@ -29,6 +29,8 @@ from stppc.scenario import build_problem, stack
 from stppc.simulate import run_rk4, run_solve_ivp
 from stppc.stages import simulate_stage
 
+pytestmark = [pytest.mark.unit]
+
 #: Per design: (override of one bad gain, the key the ConfigError must name).
 CASES = {
     "stppc": ("controller.c=[-1.0,58.0]", "controller.c[0]"),
@@ -112,7 +114,7 @@ def test_batch_mixing_designs_equals_single_runs():
         np.testing.assert_array_equal(rb.obs, rs.obs)
 
 
-@pytest.mark.time_limit(120)
+@pytest.mark.timeout(120)
 @pytest.mark.parametrize("design", DESIGNS)
 def test_rk4_matches_solve_ivp_unsaturated(design):
     cfg = design_cfg(design, NO_LIMITS)

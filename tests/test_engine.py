@@ -8,6 +8,8 @@ from scipy.linalg import expm
 from stppc.scenario import build_problem, stack
 from stppc.simulate import run_rk4, run_solve_ivp
 
+pytestmark = [pytest.mark.cli]
+
 
 def _episodes(result, agent):
     s = result.channel("saturated")[:, agent].astype(int)
@@ -38,7 +40,7 @@ def test_rk4_fourth_order_on_linear_system(cfg):
     np.testing.assert_allclose(ratios, 16.0, rtol=0.1)
 
 
-@pytest.mark.time_limit(120)
+@pytest.mark.timeout(120)
 def test_rk4_matches_solve_ivp_unsaturated(cfg):
     cfg["saturation"].update(u_min=-1e9, u_max=1e9)
     cfg["solver"].update(dt=1e-4, sample_dt=1e-3, t_end=4.0)
@@ -165,7 +167,7 @@ def test_each_order_has_its_own_kernel_cache_index():
     assert numba.config.CACHE_DIR == base
 
 
-@pytest.mark.time_limit(300)
+@pytest.mark.timeout(300)
 def test_precompile_worker_runs_the_order_it_is_given(monkeypatch, paper_cfg):
     """precompile_orders starts one worker per order not skipped; the worker's run succeeds
     (it compiles or loads that order's kernel) and removes its config file."""

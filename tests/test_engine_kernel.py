@@ -13,6 +13,8 @@ from stppc.layout import A_F0, n_channels
 from stppc.scenario import build_problem
 from stppc.simulate import run_rk4
 
+pytestmark = [pytest.mark.unit]
+
 
 @njit(cache=True)
 def textbook_rk4(X0, dt, n_steps, stride, gains, agent, scen, flags, dist, indptr, indices,

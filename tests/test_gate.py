@@ -10,6 +10,8 @@ from pipelines import check
 from stppc import comparison, gate, io
 from tests.stage_configs import ROOT, compose_stage, run_module
 
+pytestmark = [pytest.mark.cli]
+
 GOLDEN = ROOT / "tests" / "golden" / "paper_metrics.json"
 GOLDEN_README = ROOT / "tests" / "golden" / "README.md"
 TEN_PERCENT = "controller.c=[57.2,63.8]"

@@ -3,6 +3,8 @@ import pytest
 
 from stppc import graph
 
+pytestmark = [pytest.mark.unit]
+
 
 def test_paper_topology():
     g = graph.from_edges(3, [(2, 1, 1.0), (3, 2, 1.0)], [1, 0, 1])

@@ -17,6 +17,8 @@ from omegaconf import OmegaConf
 
 from stppc import catalog, io
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 CONF = str(ROOT / "conf")
 #: Eight short jobs (the sweep of the issue): 4 limits x auxiliary system on/off.

@@ -12,6 +12,8 @@ import sympy as sp
 from stppc import leader
 from tests.equation_support import TIMES, engine_eval, module_values, random_state, variant
 
+pytestmark = [pytest.mark.unit]
+
 RNG_SEED = 5
 
 _t, _A, _w, _ph, _off = sp.symbols("t A omega phi c", real=True)

@@ -7,6 +7,8 @@ from stppc import metrics
 from stppc.layout import channel_names
 from stppc.simulate import Result
 
+pytestmark = [pytest.mark.unit]
+
 CFG = {"controller": {"name": "stppc", "T_a": 0.5, "T_b": 2.0, "F_inf": 0.05},
        "plant": {"kind": "pendulum", "order": 2},
        "solver": {"sample_dt": 0.01, "t_end": 4.0}}

@@ -23,6 +23,8 @@ from tests.equation_support import (
     variant,
 )
 
+pytestmark = [pytest.mark.unit]
+
 RNG_SEED = 1818
 
 
@@ -67,7 +69,7 @@ def test_observer_error_dynamics_eq30_for_state_base_j1():
     assert sp.expand(dhat_dot - kd * (D - dh)) == 0
 
 
-@pytest.mark.time_limit(20)
+@pytest.mark.timeout(20)
 @pytest.mark.parametrize("kd", [30.0, 50.0, 7.5])
 def test_observer_converges_at_rate_kd_for_constant_disturbance(kd):
     """A constant disturbance D on x' = u + D, observed with eqs. (18)-(20) (z = x,

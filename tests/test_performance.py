@@ -4,6 +4,8 @@ import sympy as sp
 
 from stppc.performance import barrier_partials, barrier_transform, performance_bound, shift_function
 
+pytestmark = [pytest.mark.unit]
+
 
 def test_partials_against_sympy():
     z, T, pl, pu = sp.symbols("zeta T P_l P_u", real=True)

@@ -7,6 +7,8 @@ import pytest
 
 from stppc import progress
 
+pytestmark = [pytest.mark.unit]
+
 
 class _Tty(io.StringIO):
     def isatty(self):

@@ -40,6 +40,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 LINKED = (".venv", "Makefile", "pyproject.toml", "pipelines", "conf",

@@ -27,6 +27,8 @@ from stppc.simulate import run_rk4
 from tests.conftest import compose_plain
 from tests.stage_configs import compose_stage
 
+pytestmark = [pytest.mark.cli, pytest.mark.faults]
+
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
 TERMINAL = set(tracking.TERMINAL_STATUSES)

@@ -13,6 +13,8 @@ import pytest
 from pipelines import reproduce
 from stppc import io, tracking
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 
 SHORT = ["solver.t_end=1.0"]

@@ -16,6 +16,8 @@ from stppc.claims import Thresholds
 from stppc.errors import ConfigError
 from tests.stage_configs import compose_stage, run_module
 
+pytestmark = [pytest.mark.cli]
+
 
 def compose_robustness(overrides=()) -> dict:
     import pipelines.robustness  # noqa: F401  (registers robustness_schema)

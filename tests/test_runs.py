@@ -14,6 +14,8 @@ import pytest
 
 from stppc import io, runs, tracking
 
+pytestmark = [pytest.mark.cli]
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

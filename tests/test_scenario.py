@@ -8,6 +8,8 @@ import pytest
 from stppc.errors import ConfigError
 from stppc.scenario import build_problem
 
+pytestmark = [pytest.mark.unit]
+
 
 def _set(cfg, dotted, value):
     node = cfg

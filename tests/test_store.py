@@ -19,6 +19,8 @@ from stppc import ablation, catalog, io, stages, store, tracking
 from stppc.errors import ConfigError
 from tests.conftest import compose_plain
 
+pytestmark = [pytest.mark.cli, pytest.mark.faults]
+
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
 

@@ -14,6 +14,8 @@ import pytest
 
 from stppc import io, store
 
+pytestmark = [pytest.mark.cli, pytest.mark.faults]
+
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
 

@@ -25,7 +25,7 @@ from stppc import io, store, tracking
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.cli, pytest.mark.faults, pytest.mark.slow]
 
 
 def _env(**extra):

@@ -27,6 +27,8 @@ from stppc.scenario import (
 from stppc.schema import FiguresConfig, ReportConfig, check_closed
 from tests.conftest import CONF, compose_plain
 
+pytestmark = [pytest.mark.unit]
+
 
 def _refused(cfg, key):
     with pytest.raises(ConfigError) as info:

@@ -13,7 +13,7 @@ one reuses the cache):
 
 * the gate, ``python -m pipelines.check`` (paper and scenario golden files), caught when it
   exits non-zero;
-* the fast tests (:data:`FAST_TESTS`), caught when pytest exits non-zero;
+* the fast tests (:data:`FAST_TESTS`, the ``unit`` marker), caught when pytest exits non-zero;
 
 each under a time limit (a timeout counts as not caught, and is said so in ``reason``). The
 table (one row per mutant: id, file, description, equivalent, equivalence argument, caught by
@@ -40,10 +40,8 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parent.parent
-FAST_TESTS = ("tests/test_controller.py", "tests/test_observer.py", "tests/test_auxiliary.py",
-              "tests/test_baseline.py", "tests/test_leader.py", "tests/test_performance.py",
-              "tests/test_metrics.py", "tests/test_claims.py", "tests/test_claims_thresholds.py",
-              "tests/test_designs.py")
+#: The fast tests: the suite's ``unit`` marker (equations, metrics, claims; ``make test-fast``).
+FAST_TESTS = ("-m", "unit")
 CACHE_DIR = Path(tempfile.gettempdir()) / "mutants_cache"
 GATE_TIMEOUT_S = 600
 TESTS_TIMEOUT_S = 900
@@ -226,6 +224,7 @@ def make_copy(files, dest: Path, root=ROOT) -> None:
 
 def _run(cmd, cwd: Path, timeout: float) -> tuple[int | None, str]:
     env = {**os.environ, "PYTHONPATH": str(cwd), "NUMBA_CACHE_DIR": str(CACHE_DIR),
+           "STPPC_PRECOMPILE": "0",  # the unit tests compile what they use, no more
            "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     try:
         p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True,
