@@ -6,7 +6,7 @@ defaults:
 
 results: results/paper          # simulate/, compare/, ablate/ of make reproduce
 out_dir: reports/build/figures
-dpi: 200                        # PNG resolution (>= 150)
+dpi: 200                        # PNG resolution (150 to 1200)
 formats: [png, pdf]
 force: false
 

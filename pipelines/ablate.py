@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +24,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, ROOT, cli, guarded, run_stage
+from pipelines.common import CONF_DIR, ROOT, SWEEP_SET_ENV, cli, guarded, path_override, run_stage
 from stppc import ablation, tracking
 from stppc.scenario import build_problem
 
@@ -74,11 +75,14 @@ def standard_set(cfg: dict, out_dir, overrides=None) -> dict:
 
     def produce(cfg: dict, target: Path):
         codes = []
+        # the multiruns of the set are one sweep of the sweep directory: a set of another
+        # config there is moved aside, one of this config resumed
+        env = {**os.environ, SWEEP_SET_ENV: f"ablate standard set {tracking.config_hash(cfg)}"}
         for sweep in ablation.STANDARD_SET:
             cmd = [sys.executable, "-m", "pipelines.ablate", "-m", *sweep, *passed,
-                   f"hydra.sweep.dir={target}", "~hydra.callbacks.ablation_summary",
+                   path_override("hydra.sweep.dir", target), "~hydra.callbacks.ablation_summary",
                    f"hydra.job.config.override_dirname.exclude_keys=[{','.join(exclude)}]"]
-            codes.append(subprocess.run(cmd, cwd=ROOT, check=False).returncode)
+            codes.append(subprocess.run(cmd, cwd=ROOT, check=False, env=env).returncode)
         names = [n for sweep in ablation.STANDARD_SET for n in expected_jobs(sweep, exclude)]
         summary = ablation.aggregate(target, write=False, jobs=names)
         jobs = dict(summary.drop_duplicates("job")[["job", "status"]].itertuples(index=False))

@@ -19,8 +19,11 @@ import functools
 import os
 import re
 import shutil
+import signal
 import sys
+import threading
 import warnings
+from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
@@ -33,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from stppc import tracking
 from stppc.errors import ConfigError
 from stppc.schema import StppcConfig
-from stppc.store import RunBusy
+from stppc.store import RunBusy, process_alive
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = str(ROOT / "conf")
@@ -51,6 +54,14 @@ _ACTIVE_SWEEP: list = []
 #: True once a task or a multirun has started in this process (errors before that come from
 #: Hydra reading the command line).
 _STARTED = [False]
+#: Set by a driver whose several multiruns into one sweep directory are one sweep (the
+#: ablation stage's standard set): the sweep identity (:func:`sweep_identity`) is then this.
+SWEEP_SET_ENV = "STPPC_SWEEP_SET"
+#: The sweep a sweep directory holds, in its sidecar: identity, job name, since when and
+#: ``state`` (``running`` until the driver ends, then ``ended``).
+SWEEP_MARK = "sweep.json"
+#: The identity of the sweep this job process belongs to (set by :class:`SweepTracking`).
+_JOB_SWEEP: list = [None]
 
 # conf/hydra/launcher/{joblib,submitit_local,submitit_slurm}.yaml carry the plugins' names, so
 # that `hydra/launcher=joblib` selects them; Hydra then also checks them against the plugin's
@@ -98,6 +109,8 @@ def job_info() -> dict:
         info.update(num=OmegaConf.select(hc, "job.num", default=None),
                     id=OmegaConf.select(hc, "job.id", default=None),
                     sweep_dir=os.path.abspath(str(hc.sweep.dir)))
+        if _JOB_SWEEP[0]:
+            info["sweep_identity"] = _JOB_SWEEP[0]
     return info
 
 
@@ -121,11 +134,15 @@ def _plain_node(node):
 
 def sweep_identity(config: DictConfig) -> str:
     """sha256 of what a multirun computes: its config name, sweeper parameters and task
-    overrides (the sweep directory itself excluded). Two launches with the same identity
-    are the same sweep: the second waits and reuses; another identity is refused."""
+    overrides (the sweep directory itself excluded), or the set named by
+    :data:`SWEEP_SET_ENV` (several multiruns of one driver). Two launches with the same
+    identity are the same sweep: the second waits and reuses; another identity is refused
+    while the first runs, and later finds the first moved aside (:class:`SweepTracking`)."""
     import hashlib
     import json
 
+    if os.environ.get(SWEEP_SET_ENV):
+        return hashlib.sha256(f"set:{os.environ[SWEEP_SET_ENV]}".encode()).hexdigest()
     ident = {"job": OmegaConf.select(config, "hydra.job.name", default=None),
              "config_name": OmegaConf.select(config, "hydra.job.config_name", default=None),
              "params": _plain_node(OmegaConf.select(config, "hydra.sweeper.params",
@@ -156,11 +173,15 @@ def sweep_size(config: DictConfig) -> int | None:
 class SweepTracking(Callback):
     """Hydra callback of every multirun (``hydra.callbacks.tracking`` in ``conf/config.yaml``).
 
-    At the start it exports ``hydra.job.env_set`` (the launcher configs' thread caps and
-    numba cache) into the environment, so that worker processes spawned by the launcher
-    inherit them before they import numpy or numba, and starts a progress bar fed by the run
-    records appearing in the sweep directory. At the end it writes the sweep's catalog
-    (``<sweep dir>/<catalog>``) and prints one line: jobs, statuses, computed and reused.
+    At the start it takes the sweep directory for this sweep (:func:`claim_sweep_dir`: a
+    finished sweep of another identity there is moved aside into the sidecar, an unfinished
+    one, a run of a stage or files the store did not write are refused in one line), exports
+    ``hydra.job.env_set`` (the launcher configs' thread caps and numba cache) into the
+    environment, so that worker processes spawned by the launcher inherit them before they
+    import numpy or numba, and starts a progress bar fed by the run records appearing in the
+    sweep directory. Every job's record carries the sweep's identity. At the end it writes
+    the sweep's catalog (``<sweep dir>/<catalog>``) and prints one line: jobs, statuses,
+    computed and reused.
 
     Parameters
     ----------
@@ -174,6 +195,7 @@ class SweepTracking(Callback):
         self._started = None
         self._poller = None
         self._lock = None
+        self._identity = None
 
     def __getstate__(self):  # the callback travels to the jobs; the bar and lock stay here
         return {**self.__dict__, "_poller": None, "_lock": None}
@@ -182,16 +204,30 @@ class SweepTracking(Callback):
         from stppc import catalog, progress, store
 
         sweep_dir = Path(str(config.hydra.sweep.dir))
+        self._identity = ident = sweep_identity(config)
         # one sweep per sweep directory: held until the end of this process's multirun.
         # Hydra turns a callback's exceptions into warnings, so a refusal exits from here.
-        self._lock = store.lock(sweep_dir, sweep_identity(config),
-                                f"sweep {config.hydra.job.name}", name=store.SWEEP_LOCK_NAME)
+        try:
+            where = store.check_target(sweep_dir, key="hydra.sweep.dir", container=True)
+        except ConfigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(EXIT_BAD_INPUT)
+        self._lock = store.lock(where, ident, f"sweep {config.hydra.job.name}",
+                                name=store.SWEEP_LOCK_NAME)
         try:
             self._lock.__enter__()
         except RunBusy as exc:
             self._lock = None
             print(f"error: sweep {exc}", file=sys.stderr)
             sys.exit(EXIT_BUSY)
+        try:
+            for line in claim_sweep_dir(where, ident, str(config.hydra.job.name)):
+                print(f"note: {line}", file=sys.stderr)
+        except (ConfigError, OSError) as exc:  # OSError: the old sweep could not be moved
+            self._lock.__exit__(None, None, None)
+            self._lock = None
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(EXIT_BAD_INPUT if isinstance(exc, ConfigError) else EXIT_FAILED)
         env = OmegaConf.to_container(config.hydra.job.env_set, resolve=True) or {}
         os.environ.update({str(k): str(v) for k, v in env.items()})
         self._started = datetime.now().astimezone()
@@ -200,6 +236,9 @@ class SweepTracking(Callback):
                                        interval=self.poll_s)
         _ACTIVE_SWEEP[:] = [self, config]
         _STARTED[0] = True
+
+    def on_job_start(self, config: DictConfig, **kwargs) -> None:
+        _JOB_SWEEP[0] = self._identity  # in the job's process: into its run record
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         _ACTIVE_SWEEP.clear()
@@ -216,6 +255,8 @@ class SweepTracking(Callback):
             self._write_summary(config, failed)
         finally:
             if self._lock is not None:
+                _mark_sweep(Path(str(config.hydra.sweep.dir)), self._identity,
+                            str(config.hydra.job.name), "ended")
                 self._lock.__exit__(None, None, None)
                 self._lock = None
 
@@ -237,9 +278,104 @@ class SweepTracking(Callback):
               f"{len(df) - computed} reused{missing}; catalog {sweep_dir / self.catalog}")
 
 
+def _read_mark(sweep_dir: Path) -> dict | None:
+    import json
+
+    from stppc import store
+
+    try:
+        mark = json.loads((store.sidecar(sweep_dir) / SWEEP_MARK).read_text())
+    except (OSError, ValueError):
+        return None
+    return mark if isinstance(mark, dict) else None
+
+
+def _mark_sweep(sweep_dir: Path, identity: str | None, job: str, state: str) -> None:
+    """Write the sweep directory's :data:`SWEEP_MARK` (atomically)."""
+    from stppc import io, store, tracking
+
+    try:
+        io.write_json({"identity": identity, "job": job, "state": state,
+                       "since": tracking.now_iso()}, store.sidecar(sweep_dir) / SWEEP_MARK)
+    except OSError as exc:  # the sweep's results are written; only the mark is missing
+        print(f"warning: could not mark {sweep_dir} as {state}: {exc}", file=sys.stderr)
+
+
+#: What a sweep directory may hold besides job runs: the launcher's and the store's files.
+_SWEEP_FILES = ("multirun.yaml", "catalog.parquet", ".submitit", "run.json",
+                "ablation_summary.parquet")
+
+
+def _sweep_entries(sweep_dir: Path) -> tuple[list[Path], list[str], set]:
+    """(entries, names of files the store did not write, sweep identities of the job
+    records) of a sweep directory."""
+    from stppc import store, tracking
+
+    entries, foreign, idents = [], [], set()
+    if not sweep_dir.is_dir():
+        return entries, foreign, idents
+    for e in sorted(sweep_dir.iterdir()):
+        entries.append(e)
+        if e.name in _SWEEP_FILES or store._is_ours(e) or (
+                e.is_dir() and e.name.endswith(store.SIDECAR_SUFFIX)):
+            continue
+        if e.is_dir() and (e / tracking.RECORD_NAME).is_file():
+            rec = tracking.read_record_quietly(e)
+            idents.add(((rec or {}).get("job") or {}).get("sweep_identity"))
+        elif not (e.is_dir() and not any(e.iterdir())):  # Hydra makes job dirs empty
+            foreign.append(e.name)
+    return entries, foreign, idents
+
+
+def claim_sweep_dir(sweep_dir, identity: str, job: str) -> list[str]:
+    """Under the sweep lock, before any job: make ``sweep_dir`` this sweep's.
+
+    A sweep directory is bound to one sweep (its :func:`sweep_identity`, kept in
+    :data:`SWEEP_MARK` in its sidecar). The same sweep resumes and reuses its jobs. A
+    *finished* sweep of another identity is moved aside whole into the sidecar's
+    ``moved-aside/`` (returned line says where), so that its jobs never mix with this
+    sweep's in the catalog or a summary. Raises :class:`ConfigError` naming
+    ``hydra.sweep.dir`` for an unfinished sweep of another identity (its driver was killed:
+    rerun it to finish it) and for files the store did not write."""
+    from stppc import store, tracking
+
+    sweep_dir = Path(sweep_dir)
+    held = tracking.read_record_quietly(sweep_dir)
+    if held is not None and "children" not in held and "sweeps" not in held:
+        raise ConfigError("hydra.sweep.dir", str(sweep_dir), f"holds a run of the "
+                          f"{held.get('stage')} stage, not a sweep; choose another directory")
+    entries, foreign, idents = _sweep_entries(sweep_dir)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise ConfigError("hydra.sweep.dir", str(sweep_dir), f"holds files that are not "
+                          f"stppc runs ({shown}); choose a new or empty directory")
+    mark = _read_mark(sweep_dir)
+    other = (mark is not None and mark.get("identity") != identity) or         bool(idents - {None, identity})
+    lines = []
+    if other and entries:
+        if mark is not None and mark.get("state") == "running" and                 mark.get("identity") != identity:
+            raise ConfigError("hydra.sweep.dir", str(sweep_dir), f"holds an unfinished "
+                              f"sweep of another identity ({mark.get('job')}, started "
+                              f"{mark.get('since')}); rerun that sweep to finish it, or "
+                              "choose another sweep directory")
+        dest = store.set_aside(sweep_dir, entries)
+        lines.append(f"{sweep_dir} held a finished sweep of another identity "
+                     f"({(mark or {}).get('job') or 'an earlier sweep'}); moved it to {dest}")
+    _mark_sweep(sweep_dir, identity, job, "running")
+    return lines
+
+
 def _remove_if_empty(path, parents_below=None) -> None:
     """Remove ``path`` if it is an empty directory, then those of its parents below
-    ``parents_below`` that are (now) empty."""
+    ``parents_below`` that are (now) empty. A path the file system refuses (too long, say:
+    the error already names it) is left alone."""
+    try:
+        _remove_empty(path, parents_below)
+    except OSError:
+        pass
+
+
+def _remove_empty(path, parents_below) -> None:
     p = Path(path).absolute()
     if p.is_dir() and not any(p.iterdir()):
         shutil.rmtree(p, ignore_errors=True)
@@ -271,11 +407,33 @@ def guarded(fn):
     such as ``outputs/simulate/``, are removed too).
 
     In a multirun the bad job fails alone: the line names the job, the error goes back to
-    Hydra as the job's result and the other jobs run; :func:`cli` reports it at the end."""
+    Hydra as the job's result and the other jobs run; :func:`cli` reports it at the end.
+
+    SIGINT and SIGTERM during the task (:func:`interruptible`) end the child processes and
+    raise :class:`Interrupted` through the stage, which removes its staging; the task's
+    target is noted (:func:`writing`) for the one line :func:`cli` prints."""
 
     @functools.wraps(fn)
     def wrapper(cfg: DictConfig):
         _STARTED[0] = True
+        try:
+            with interruptible():  # also in a launcher's worker process, for its staging
+                return checked(cfg)
+        except BaseException as exc:
+            if _STOP["signum"] is None and not isinstance(exc, KeyboardInterrupt):
+                raise
+            # SIGINT, SIGTERM (Interrupted), or what the stop caused on its way out (a
+            # library that turned it into its own error, a child that died): cli prints
+            # the line
+            writing(*_stage_target(cfg))
+            out = OmegaConf.select(cfg, "out_dir", default=None, throw_on_resolution_failure=False)
+            if out:
+                _remove_if_empty(out)  # the job directory Hydra made, if nothing was committed
+            if isinstance(exc, KeyboardInterrupt):
+                raise
+            raise Interrupted(_STOP["signum"]) from None
+
+    def checked(cfg: DictConfig):
         try:
             return fn(cfg)
         except (tracking.StageFailed, RunBusy) as exc:
@@ -501,12 +659,53 @@ def cli(main) -> None:
     stderr naming the key and the value, exit status 2, nothing written (Hydra would print a
     multi-line message and exit 1). A multirun in which jobs failed still writes its catalog
     and prints its summary line (with the failures) before it exits non-zero. Any other error
-    is raised as it is. With ``HYDRA_FULL_ERROR=1`` set by the user, Hydra reports as usual."""
+    is raised as it is. With ``HYDRA_FULL_ERROR=1`` set by the user, Hydra reports as usual.
+
+    SIGINT and SIGTERM end the stage with one line naming it and what was kept
+    (:func:`interrupted_line`: ``simulate: interrupted; the last good run in X is kept``),
+    exit status 130 or 143, child processes ended (:func:`end_children`) and staging removed;
+    a child process of another stage (:data:`NESTED_MARK`) leaves the line to its parent."""
+    import inspect
+
+    stage = Path(inspect.getfile(inspect.unwrap(main))).stem
+    _WRITING.clear()
+    with nested_children() as nested, interruptible(final=True):
+        try:
+            _run_cli(main)
+        except KeyboardInterrupt as exc:  # SIGINT or SIGTERM: one line, 130 or 143
+            if _ACTIVE_SWEEP:  # the multirun's own process: its sweep directory
+                writing(stage, Path(str(_ACTIVE_SWEEP[1].hydra.sweep.dir)).absolute(),
+                        "container")
+            _stop_sweep()
+            if not nested:
+                sys.stdout.flush()
+                print(interrupted_line(*(_WRITING[0] if _WRITING else (stage, None))),
+                      file=sys.stderr, flush=True)
+            sys.exit(exit_status(exc))
+
+
+def _stop_sweep() -> None:
+    """An interrupted multirun: stop its progress bar and release the sweep's lock (its
+    catalog is not written: the next run of the sweep writes it)."""
+    if not _ACTIVE_SWEEP:
+        return
+    callback, _ = _ACTIVE_SWEEP
+    _ACTIVE_SWEEP.clear()
+    for part, stop in (("_poller", "close"), ("_lock", "__exit__")):
+        obj = getattr(callback, part, None)
+        if obj is not None:
+            setattr(callback, part, None)
+            getattr(obj, stop)(*((None, None, None) if stop == "__exit__" else ()))
+
+
+def _run_cli(main) -> None:
     if os.environ.get("HYDRA_FULL_ERROR") == "1" and os.environ.get(CLI_MARK) != "1":
         main()
         return
     # Hydra then raises its errors instead of printing them and exiting 1
     os.environ.update({"HYDRA_FULL_ERROR": "1", CLI_MARK: "1"})
+    # a path outside ASCII (out_dir=/data/München) is a path, not a syntax error
+    sys.argv[1:] = quote_path_overrides(sys.argv[1:], strict=False)
     try:
         main()
     except Exception as exc:
@@ -529,3 +728,318 @@ def cli(main) -> None:
         where = f"a job of sweep {sweep} failed: " if sweep is not None else ""
         print(f"error: {where}{msg}", file=sys.stderr)
         sys.exit(code)
+
+
+# ------------------------------------------------------------------ interruption
+#: Set by :func:`cli` and :func:`pipelines.reproduce.main` for their child processes (the
+#: ablation driver's sweeps, launcher workers): the outermost process reports an interruption,
+#: so a Ctrl-C that reaches the whole process group still gives one line.
+NESTED_MARK = "STPPC_NESTED"
+#: Seconds the child processes get to end (and remove their staging) after SIGTERM, before
+#: they are killed.
+CHILD_GRACE_S = 5.0
+#: Signals that stop a stage: one line, exit status 128 + signal (130, 143).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM received by a stage (a :class:`KeyboardInterrupt`, so that every
+    ``except Exception`` lets it through and every cleanup that handles Ctrl-C runs)."""
+
+    def __init__(self, signum: int = signal.SIGINT):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+    def __reduce__(self):  # picklable, so it can come back from joblib workers
+        return (type(self), (self.signum,))
+
+
+#: The signal that stopped this process (None: none yet), and what the running stage writes:
+#: ``(stage, target, kind)`` with kind ``run``, ``container``, ``report`` or ``none``.
+_STOP: dict = {"signum": None}
+_WRITING: list = []
+
+
+def exit_status(exc: BaseException) -> int:
+    """128 + the signal number of an interruption (130 for SIGINT, 143 for SIGTERM)."""
+    return 128 + getattr(exc, "signum", signal.SIGINT)
+
+
+def descendants(pid: int | None = None) -> list[int]:
+    """Every live descendant of process ``pid`` (default: this one), parents first, from
+    psutil when installed, else from ``/proc`` (empty where neither is available)."""
+    pid = os.getpid() if pid is None else pid
+    try:
+        import psutil
+
+        try:
+            return [p.pid for p in psutil.Process(pid).children(recursive=True)]
+        except psutil.Error:
+            return []
+    except ImportError:
+        pass
+    children: dict[int, list[int]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    for e in entries:
+        if not e.isdigit():
+            continue
+        try:
+            with open(f"/proc/{e}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        ppid = int(stat.rpartition(")")[2].split()[1])  # the name may hold spaces
+        children.setdefault(ppid, []).append(int(e))
+    out, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(0), [])
+        out += kids
+        todo += kids
+    return out
+
+
+def process_running(pid: int) -> bool:
+    """Whether ``pid`` runs (:func:`stppc.store.process_alive`: a zombie does not)."""
+    return process_alive(pid)
+
+
+def _resource_tracker(pid: int) -> bool:
+    """A multiprocessing (loky) resource tracker: it outlives its parent on purpose, to remove
+    the shared memory and semaphores the workers leave, and ends when the parent's pipe
+    closes; ending it first would leak them and make it report a failure."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return b"resource_tracker" in fh.read()
+    except OSError:
+        return False
+
+
+def end_children(grace_s: float = CHILD_GRACE_S) -> list[int]:
+    """End every descendant of this process: SIGTERM to all (taken as one snapshot first,
+    so that a worker of a child that ends first is not missed), up to ``grace_s`` seconds to
+    end (the stage processes among them remove their staging), then SIGKILL. Returns the
+    pids that had to be killed."""
+    import time
+
+    kids = [p for p in descendants() if not _resource_tracker(p)]
+    for pid in kids:
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except (ProcessLookupError, PermissionError):
+            pass
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline and any(process_running(p) for p in kids):
+        time.sleep(0.05)
+    killed = [p for p in kids if process_running(p)]
+    for pid in killed:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    return killed
+
+
+def _on_signal(signum, frame) -> None:
+    if _STOP["signum"] is not None:  # already stopping: a second Ctrl-C must not cut cleanup
+        return
+    _STOP["signum"] = signum
+    end_children()
+    raise Interrupted(signum)
+
+
+@contextmanager
+def interruptible(final: bool = False):
+    """SIGINT and SIGTERM raise :class:`Interrupted` inside the block, after ending the child
+    processes (:func:`end_children`); the previous handlers come back after it, unless the
+    block was interrupted and is ``final`` (the process ends next: a second Ctrl-C must not
+    cut its exit short). Only in the main thread; a SIGINT ignored by the parent (a
+    background job of a shell) stays ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {}
+    for s in STOP_SIGNALS:
+        current = signal.getsignal(s)
+        if current is _on_signal or (s == signal.SIGINT and current == signal.SIG_IGN):
+            continue
+        old[s] = current
+    if old and not any(signal.getsignal(s) is _on_signal for s in STOP_SIGNALS):
+        _STOP["signum"] = None  # the outermost block of this process
+    for s in old:
+        signal.signal(s, _on_signal)
+    try:
+        yield
+    finally:
+        if final and _STOP["signum"] is not None:
+            # ignored, not handled: Python puts back the default action of a signal with a
+            # Python handler while it shuts down, and a late SIGTERM would kill it there
+            for s in old:
+                signal.signal(s, signal.SIG_IGN)
+        else:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+
+@contextmanager
+def nested_children():
+    """Child processes started in the block report no interruption of their own
+    (:data:`NESTED_MARK`); yields whether this process is itself such a child."""
+    nested = os.environ.get(NESTED_MARK) == "1"
+    os.environ[NESTED_MARK] = "1"
+    try:
+        yield nested
+    finally:
+        if not nested:
+            os.environ.pop(NESTED_MARK, None)
+
+
+def writing(stage: str, target, kind: str = "run") -> None:
+    """Say what the running stage writes, for the line of an interruption."""
+    _WRITING[:] = [(stage, None if target is None else Path(str(target)), kind)]
+
+
+def kept_text(target: Path | None, kind: str = "run") -> str:
+    """What an interrupted stage left at ``target``: the last good run kept, the finished
+    jobs of a sweep kept, or nothing written."""
+    from stppc import store
+
+    if target is None:
+        return "nothing was written"
+    if kind == "report":
+        rec = target.with_suffix(".json")
+        if not rec.is_file():
+            return f"nothing was written to {target}"
+        try:
+            damaged = store.verify(target.parent, strict=False, record_name=rec.name)
+        except Exception:  # noqa: BLE001 - the line must still be printed
+            damaged = []
+        return (f"{target} is incomplete; the next run rebuilds it" if damaged
+                else f"the last good report {target} is kept")
+    if (target / store.RECORD_NAME).is_file():
+        return f"the last good run in {target} is kept"
+    if kind == "container" and target.is_dir() and any(
+            p.is_file() for p in target.glob(f"*/{store.RECORD_NAME}")):
+        return f"the finished jobs in {target} are kept; the next run resumes from them"
+    return f"nothing was written to {target}"
+
+
+def interrupted_line(stage: str, target: Path | None, kind: str = "run") -> str:
+    """The one line of an interruption: ``<stage>: interrupted; <what was kept>``."""
+    return f"{stage}: interrupted; {kept_text(target, kind)}"
+
+
+def _stage_target(cfg: DictConfig) -> tuple[str, Path | None, str]:
+    """(stage, target, kind) of the task ``cfg`` of this process, for the interruption line."""
+    name = OmegaConf.select(HydraConfig.get(), "job.name", default=None) if HydraConfig.\
+        initialized() else None
+    stage = str(name or Path(sys.argv[0]).stem)
+    if _in_multirun():
+        return stage, Path(str(HydraConfig.get().sweep.dir)).absolute(), "container"
+    if stage == "check":  # the gate writes no run (make golden: its files at the end)
+        return stage, None, "none"
+    try:
+        out = OmegaConf.select(cfg, "out_dir", default=None)
+        if out is None and OmegaConf.select(cfg, "out", default=None) is not None:
+            return stage, Path(str(cfg.out)).absolute(), "report"
+    except Exception:  # noqa: BLE001 - an unresolvable out_dir: nothing was written
+        return stage, None, "none"
+    kind = "container" if stage == "ablate" else "run"
+    return stage, None if out is None else Path(str(out)).absolute(), kind
+
+
+# ------------------------------------------------------------------ paths in overrides
+#: Keys whose values are file system paths: quoted when the driver passes them to Hydra, and
+#: on the command line when Hydra's override grammar would refuse them (non-ASCII letters).
+PATH_OVERRIDE_KEYS = ("out_dir", "results", "figures", "out", "notebook", "reconstruction",
+                      "bench", "gate.golden", "hydra.sweep.dir", "hydra.run.dir")
+
+
+def hydra_quote(value) -> str:
+    """``value`` as a single-quoted Hydra override value that reads back as exactly that
+    string: any Unicode, spaces, commas, brackets and ``=`` as they are; quotes, the
+    backslashes before a quote or the end, and ``${`` (an interpolation) escaped."""
+    text = str(value)
+    out, k = [], 0
+    while k < len(text):
+        j = k
+        while j < len(text) and text[j] == "\\":
+            j += 1
+        if j > k:  # a run of backslashes: doubled where a quote, ${ or the end follows
+            run = text[k:j]
+            follows = text[j:j + 1]
+            special = follows in ("'", "") or text.startswith("${", j)
+            out.append(run * 2 if special else run)
+            k = j
+            continue
+        c = text[k]
+        if c == "'":
+            out.append("\\'")
+        elif text.startswith("${", k):
+            out.append("\\$")
+        else:
+            out.append(c)
+        k += 1
+    return "'" + "".join(out) + "'"
+
+
+def path_override(key: str, value) -> str:
+    """The override ``key=<value quoted>`` (:func:`hydra_quote`)."""
+    return f"{key}={hydra_quote(value)}"
+
+
+def _reads_back(key: str, value: str) -> bool | None:
+    """Whether Hydra's override grammar reads ``key=value`` back as the string ``value``
+    (None: it cannot parse it at all)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_override(f"{key}={value}")
+    except Exception:  # noqa: BLE001 - any refusal of the grammar
+        return None
+    return not parsed.is_sweep_override() and str(parsed.value()) == value
+
+
+def quote_path_overrides(items, strict: bool = True) -> list[str]:
+    """Overrides with the values of path keys (:data:`PATH_OVERRIDE_KEYS`) quoted
+    (:func:`hydra_quote`) where Hydra's grammar would not read them back as the same string:
+    with ``strict``, also a value it reads as something else (a list ``a,b``, a number);
+    else only one it refuses (a character outside ASCII, an unbalanced quote). Values already
+    quoted, and interpolations ``${...}``, are left as they are."""
+    out = []
+    for item in items:
+        key, sep, value = str(item).partition("=")
+        bare = key.lstrip("+~")
+        if sep and bare in PATH_OVERRIDE_KEYS and value and value[0] not in "'\"":
+            ok = _reads_back(bare, value)
+            if ok is None or (strict and not ok):
+                item = f"{key}={hydra_quote(value)}"
+        out.append(item)
+    return out
+
+
+def _stop_while_importing(signum, frame) -> None:
+    """SIGINT or SIGTERM before :func:`cli` runs (an entry point still importing numba,
+    pandas, ...): nothing was written yet; one line and the exit status, at once."""
+    if os.environ.get(NESTED_MARK) != "1":
+        stage = Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "stppc"
+        os.write(2, f"{stage}: interrupted; nothing was written\n".encode())
+    end_children(grace_s=1.0)
+    os._exit(128 + signum)
+
+
+def _guard_imports() -> None:
+    """In a process started as ``python -m pipelines.<stage>``, an interruption during the
+    imports before :func:`cli` is one line too (:func:`_stop_while_importing`)."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if not (spec and str(spec.name).startswith("pipelines.")) or \
+            threading.current_thread() is not threading.main_thread():
+        return
+    for s in STOP_SIGNALS:
+        if not (s == signal.SIGINT and signal.getsignal(s) == signal.SIG_IGN):
+            signal.signal(s, _stop_while_importing)
+
+
+_guard_imports()

@@ -2,13 +2,16 @@
 
 Reads the parquet tables (and run records) of the simulate and compare stages under
 ``results`` and never simulates; draws the paper's eight figures with :mod:`stppc.figures`
-and writes each as PNG (``dpi`` >= 150) and PDF into ``out_dir`` (default
+and writes each as PNG (``dpi`` from 150 to 1200, :data:`MAX_DPI`; each figure at most
+16384 pixels a side, :data:`stppc.figures.MAX_SIDE_PX`) and PDF into ``out_dir`` (default
 ``reports/build/figures``), plus extras (claim ledger, ablation metrics, the benchmark of
 saturation-handling designs: ``extra_designs_tracking`` from the compare stage's
 ``designs.parquet`` and ``design_trajectories.parquet``, ``extra_designs_rms`` from the
 robustness stage's ``robustness_design_points.parquet``, of ``robustness_full/`` when that run
 exists, else of ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
-``out_dir/run.json``.
+``out_dir/run.json``. Every input is read through the store's verified-read path
+(:func:`stppc.store.read_table`): an input run that is there but does not verify stops the
+stage with one line naming the file and why (exit 1), and nothing is drawn.
 
 The stage is keyed by :func:`stage_key`: the sha256 of its input files, its own code (and
 style file), its parameters and the plotting packages' versions. With an unchanged key and
@@ -35,6 +38,8 @@ PLOT_PACKAGES = ("matplotlib", "networkx")
 PAPER_FIGURES = tuple(f"fig{k}" for k in range(1, 9))
 FORMATS = ("png", "pdf", "svg")
 MIN_DPI = 150
+#: Largest accepted ``dpi`` (a paper figure of 10 x 7.4 inches is then 12000 x 8880 pixels).
+MAX_DPI = 1200
 #: Run-record keys that do not change any figure (when, where and by which code version a run
 #: was computed; the figures depend on the tables and the config only).
 VOLATILE_KEYS = ("start", "end", "wall_time_s", "pid", "host", "job", "env", "code",
@@ -68,9 +73,11 @@ MAIN_VARIANTS = ("default",)
 # --------------------------------------------------------------------------- caching helpers
 
 def file_digest(path) -> str:
-    """sha256 of a file's bytes."""
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+    """sha256 of a file's bytes (once per process while it is unchanged:
+    :func:`stppc.store.cached_sha256`)."""
+    from stppc import store
+
+    return store.cached_sha256(path)
 
 
 def json_digest(path, drop=()) -> str:
@@ -149,8 +156,8 @@ def cached_record(record_path, key: str, force: bool = False) -> dict | None:
 
 def validate(cfg: dict) -> None:
     dpi = cfg.get("dpi")
-    if isinstance(dpi, bool) or not isinstance(dpi, int) or dpi < MIN_DPI:
-        raise ConfigError("dpi", dpi, f"must be an integer >= {MIN_DPI}")
+    if isinstance(dpi, bool) or not isinstance(dpi, int) or not MIN_DPI <= dpi <= MAX_DPI:
+        raise ConfigError("dpi", dpi, f"must be an integer from {MIN_DPI} to {MAX_DPI}")
     formats = cfg.get("formats")
     if not formats or any(f not in FORMATS for f in formats):
         raise ConfigError("formats", formats, f"must be a non-empty list from {list(FORMATS)}")
@@ -170,23 +177,62 @@ RUN_OF = {"simulate": "simulate", "compare": "compare", "metrics": "compare",
 DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
 
 
-def input_problems(results) -> dict:
-    """Input group -> why it cannot be used (absent, or its run does not verify:
-    :func:`stppc.store.verify`), for the groups that cannot."""
+#: The stage each run directory under ``results`` must have been written by.
+STAGE_OF = {"simulate": "simulate", "compare": "compare", "ablate": "ablate",
+            "robustness": "robustness", "robustness_full": "robustness"}
+
+
+def run_states(results) -> dict:
+    """Run directory (under ``results``) -> (state, record, why) of every run the stage may
+    read, through the store's verified-read path (:func:`stppc.store.run_state`): absent, ok
+    or damaged. A run whose record names another stage counts as damaged."""
     from stppc import store
 
     r = Path(results)
-    out, verified = {}, {}
+    out = {}
+    for run, stage in STAGE_OF.items():
+        state, rec, why = store.run_state(r / run)
+        if state == "ok" and rec.get("stage") not in (None, stage):
+            why = (f"{r / run / tracking.RECORD_NAME}: a run of the {rec.get('stage')} "
+                   f"stage, not of {stage}")
+            state, rec = "damaged", None
+        out[run] = (state, rec, why)
+    return out
+
+
+def damaged_inputs(results, states=None) -> list[str]:
+    """``"<file>: <why>"`` of every input run under ``results`` that is there but does not
+    verify (the figures would be drawn from data no stage wrote): damaged, or without the
+    seal and checksums to verify it against (a record of an older version, a seal taken off,
+    tables without a record)."""
+    states = run_states(results) if states is None else states
+    return [f"{why} (cannot be verified)" if state == "legacy" else why
+            for state, _, why in states.values() if state in ("damaged", "legacy")]
+
+
+def damage_error(results, problems) -> Exception:
+    """The error of a reader that found damaged inputs: the first problem, and what to do."""
+    from stppc import store
+
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    return store.RunDamaged(f"{problems[0]}{more}; an input under {results} does not verify: "
+                            "recompute its stage (make reproduce runs it again)")
+
+
+def input_problems(results, states=None) -> dict:
+    """Input group -> why it cannot be used (absent, not written by its run, or its run does
+    not verify: :func:`stppc.store.verify`), for the groups that cannot."""
+    states = run_states(results) if states is None else states
+    out = {}
     for g, files in INPUTS.items():
-        absent = [f for f in files if not (r / f).is_file()]
-        if absent:
-            out[g] = f"needs {', '.join(files)} (stage {RUN_OF[g]} not run)"
-            continue
         run = RUN_OF[g]
-        if run not in verified:
-            verified[run] = store.verify(r / run, strict=run != "ablate")
-        if verified[run]:
-            out[g] = f"the {run} run does not verify: {verified[run][0]}"
+        state, rec, why = states[run]
+        if state in ("damaged", "legacy"):  # legacy: nothing to verify it against
+            out[g] = f"the {run} run does not verify: {why}"
+            continue
+        listed = set((rec or {}).get("files") or {}) | {tracking.RECORD_NAME}
+        if state == "absent" or any(Path(f).name not in listed for f in files):
+            out[g] = f"needs {', '.join(files)} (stage {run} not run)"
     return out
 
 
@@ -268,19 +314,27 @@ def design_tracks(traj, design_traj, designs) -> tuple[dict, dict]:
 
 def draw(results) -> tuple[dict, dict]:
     """Draw every figure whose inputs exist; returns (name -> Figure, name -> missing reason)."""
-    from stppc import figures
+    from stppc import figures, store
     from stppc.scenario import build_graph
 
     r = Path(results)
-    bad = input_problems(r)
+    states = run_states(r)
+    if damage := damaged_inputs(r, states):  # never draw from what does not verify
+        raise damage_error(r, damage)
+    bad = input_problems(r, states)
     have = {g: g not in bad for g in INPUTS}
+    recs = {run: rec for run, (_, rec, _) in states.items()}
+
+    def table(run, name):  # the bytes read are the bytes the record lists
+        return store.read_table(r / run, name, recs[run])
+
     figs, missing = {}, {}
     for name, group in NEEDS.items():
         if not have[group]:
             missing[name] = bad[group]
     if have["simulate"]:
-        sim = io.read_parquet(r / "simulate/trajectories.parquet")
-        sim_cfg = io.read_json(r / "simulate/run.json")["config"]
+        sim = table("simulate", "trajectories.parquet")
+        sim_cfg = recs["simulate"]["config"]
         units = _units(sim_cfg)
         sat = sim_cfg["saturation"]
         g = build_graph(sim_cfg["topology"])
@@ -295,12 +349,12 @@ def draw(results) -> tuple[dict, dict]:
         figs["fig7"] = figures.fig7_observer(sim, units=units)
         figs["fig8"] = figures.fig8_auxiliary(sim, units=units)
     if have["compare"]:
-        cmp_ = io.read_parquet(r / "compare/trajectories.parquet")
-        rec = io.read_json(r / "compare/run.json")
+        cmp_ = table("compare", "trajectories.parquet")
+        rec = recs["compare"]
         cmp_cfg = rec.get("config", {})
-        sat = cmp_cfg.get("saturation") or (io.read_json(r / "simulate/run.json")["config"]
-                                             ["saturation"] if have["simulate"] else None)
-        metrics = io.read_parquet(r / "compare/metrics.parquet") if have["metrics"] else None
+        sat = cmp_cfg.get("saturation") or (recs["simulate"]["config"]["saturation"]
+                                             if have["simulate"] else None)
+        metrics = table("compare", "metrics.parquet") if have["metrics"] else None
         sing = baseline_singularity(metrics, rec)
         st = cmp_[cmp_["controller"] == "stppc"]
         base = cmp_[cmp_["controller"] == "ptftc"]
@@ -312,12 +366,11 @@ def draw(results) -> tuple[dict, dict]:
                                                  singularity=sing and (sing[0], agent),
                                                  units=_units(cmp_cfg or {"plant": {}}))
     if have["designs"]:
-        designs = io.read_parquet(r / "compare/designs.parquet")
-        tracks, sing = design_tracks(io.read_parquet(r / "compare/trajectories.parquet"),
-                                     io.read_parquet(r / "compare/design_trajectories.parquet"),
-                                     designs)
+        designs = table("compare", "designs.parquet")
+        tracks, sing = design_tracks(table("compare", "trajectories.parquet"),
+                                     table("compare", "design_trajectories.parquet"), designs)
         if tracks:
-            cfg_ = io.read_json(r / "compare/run.json").get("config") or {"plant": {}}
+            cfg_ = recs["compare"].get("config") or {"plant": {}}
             t_end = (cfg_.get("solver") or {}).get("t_end")
             figs["extra_designs_tracking"] = figures.fig_designs_tracking(
                 tracks, sing, units=_units(cfg_), t_end=t_end)
@@ -325,14 +378,14 @@ def draw(results) -> tuple[dict, dict]:
             missing["extra_designs_tracking"] = "no design run has trajectory rows"
     if have["robustness_full_designs"] or have["robustness_designs"]:
         sub = "robustness_full" if have["robustness_full_designs"] else "robustness"
-        pts = io.read_parquet(r / sub / "robustness_design_points.parquet")
+        pts = table(sub, "robustness_design_points.parquet")
         figs["extra_designs_rms"] = figures.fig_designs_rms(
             pts, order=design_order(pts["controller"]))
         missing.pop("extra_designs_rms", None)
     if have["claims"]:
-        figs["extra_claims"] = figures.fig_claims(io.read_parquet(r / "compare/claims.parquet"))
+        figs["extra_claims"] = figures.fig_claims(table("compare", "claims.parquet"))
     if have["ablate"]:
-        summ = io.read_parquet(r / "ablate/ablation_summary.parquet")
+        summ = table("ablate", "ablation_summary.parquet")
         label = "variant" if "variant" in summ.columns else "job"
         if {"metric", "value", label} <= set(summ.columns):
             for m in ABLATION_METRICS:
@@ -351,13 +404,15 @@ def figures_stage(cfg: dict) -> dict:
 
     validate(cfg)
     results = Path(cfg["results"])
-    have = available(results)
-    if not (have["simulate"] or have["compare"]):
-        why = input_problems(results)
+    states = run_states(results)
+    why = input_problems(results, states)
+    if "simulate" in why and "compare" in why:
         raise ConfigError("results", str(results),
                           "holds no usable simulate/ or compare/ tables: "
                           f"{why.get('simulate') or why.get('compare')}; run those stages")
-    out = store.check_target(cfg["out_dir"])
+    if damage := damaged_inputs(results, states):  # stop: nothing is drawn from it
+        raise damage_error(results, damage)
+    out = store.check_target(cfg["out_dir"], stage="figures")
     params = {"dpi": cfg["dpi"], "formats": list(cfg["formats"])}
     key = stage_key(input_paths(results), [ROOT / c for c in CODE], params, PLOT_PACKAGES,
                     drop=VOLATILE_KEYS)
@@ -375,8 +430,15 @@ def figures_stage(cfg: dict) -> dict:
         staging = store.Staging(out, None)
         try:
             figs, missing = draw(results)
-            from stppc.figures import render
+            from stppc.figures import MAX_SIDE_PX, pixel_size, render
 
+            for name, fig in figs.items():  # before any is rendered: nothing half written
+                w, h = pixel_size(fig, cfg["dpi"])
+                if max(w, h) > MAX_SIDE_PX:
+                    raise ConfigError("dpi", cfg["dpi"], f"figure {name} would be {w} x {h} "
+                                      f"pixels, more than {MAX_SIDE_PX} a side (its size "
+                                      "grows with the followers, claims or designs it "
+                                      "shows); lower dpi")
             for name, fig in figs.items():
                 for fmt in cfg["formats"]:
                     staging.write_bytes(render(fig, fmt, dpi=cfg["dpi"]), f"{name}.{fmt}")
@@ -394,7 +456,33 @@ def figures_stage(cfg: dict) -> dict:
     return {**rec, "reused": False}
 
 
+#: Exit status of a reader whose input does not verify (a failed stage's status).
+EXIT_DAMAGED = 1
+
+
+def stops_on_damage(stage: str):
+    """Decorator of an entry point: an input that does not verify
+    (:class:`stppc.store.RunDamaged`) ends the process with one line naming the stage, the
+    file and why, and :data:`EXIT_DAMAGED`."""
+    import functools
+    import sys
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            from stppc.store import RunDamaged
+
+            try:
+                return fn(*args, **kwargs)
+            except RunDamaged as exc:
+                print(f"error: {stage}: {exc}", file=sys.stderr)
+                sys.exit(EXIT_DAMAGED)
+        return inner
+    return wrap
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="figures")
+@stops_on_damage("figures")
 @guarded
 def main(cfg: DictConfig) -> dict:
     rec = figures_stage(plain(cfg))

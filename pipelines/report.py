@@ -16,6 +16,13 @@ Keyed like the figures stage (:func:`pipelines.figures.stage_key`): the sha256 o
 robustness tables when present, the tolerance gate's golden files), of the scenario table,
 and of the notebook and this module. An unchanged key with an intact HTML file reuses the
 report and writes nothing.
+
+Every input goes through the store's verified-read path (:func:`input_damage`): a run under
+``results`` or the figures run that does not verify, or figures drawn from other tables than
+the ones there now, stop the stage before the notebook runs with one line naming the file and
+why (exit 1); the previous report is neither replaced nor reused. The notebook itself reads
+only through :func:`stppc.store.read_table` and renders an input that does not verify as
+"does not verify: <file>: <why>" in red; such an HTML file is never written as the report.
 """
 
 from __future__ import annotations
@@ -23,13 +30,23 @@ from __future__ import annotations
 import logging
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, plain
-from pipelines.figures import ROOT, cached_record, file_digest, stage_key
+from pipelines.figures import (
+    ROOT,
+    cached_record,
+    damage_error,
+    damaged_inputs,
+    file_digest,
+    input_paths,
+    stage_key,
+    stops_on_damage,
+)
 from stppc import io, tracking
 from stppc.errors import ConfigError
 
@@ -89,6 +106,39 @@ def inputs(cfg: dict) -> dict:
     return found
 
 
+#: The mark of a section the notebook rendered as "does not verify" (reports/report.py).
+DAMAGED_MARK = 'class="damaged"'
+
+
+def input_damage(cfg: dict) -> list[str]:
+    """``"<file>: <why>"`` of every input that is there but cannot be shown as fact: a run
+    under ``results`` or the figures run that does not verify (:func:`stppc.store.run_state`),
+    a figures run of another stage, or figures drawn from other tables than the ones under
+    ``results`` now (a table changed since the figures stage ran)."""
+    from stppc import store
+
+    problems = damaged_inputs(cfg["results"])
+    fig = Path(cfg["figures"])
+    state, rec, why = store.run_state(fig)
+    if state == "damaged":
+        problems.append(why)
+    elif state == "ok" and rec.get("stage") != "figures":
+        problems.append(f"{fig / tracking.RECORD_NAME}: a run of the {rec.get('stage')} "
+                        "stage, not of figures")
+    elif state == "ok":
+        drawn = rec.get("inputs") or {}
+        now = {rel: file_digest(p) for rel, p in input_paths(cfg["results"]).items()
+               if p.suffix == ".parquet" and p.is_file()}
+        was = {rel: d for rel, d in drawn.items() if rel.endswith(".parquet")}
+        changed = sorted(rel for rel in set(now) | set(was) if now.get(rel) != was.get(rel))
+        if changed:
+            problems.append(f"{fig / tracking.RECORD_NAME}: drawn from other tables than "
+                            f"those under {cfg['results']} now ({', '.join(changed[:3])}"
+                            f"{', ...' if len(changed) > 3 else ''} changed since): run the "
+                            "figures stage")
+    return problems
+
+
 def validate(cfg: dict) -> None:
     nb = Path(cfg["notebook"])
     if not nb.is_file():
@@ -111,6 +161,31 @@ def parameters_source(cfg: dict) -> str:
     return "\n".join(f"{k} = {str(Path(v).resolve())!r}" for k, v in vals.items())
 
 
+def execute_off_main_thread(client, err) -> None:
+    """Run the notebook (``client.execute``) in a worker thread and wait for it here.
+
+    On the main thread nbclient installs its own SIGINT/SIGTERM handlers, which shut the
+    kernel down and swallow the signal, so the stage would end as a failed notebook instead of
+    an interruption. Off the main thread it installs none: the stage's handlers
+    (:func:`pipelines.common.interruptible`) stay in charge, end the kernel with the other
+    child processes and stop the stage in one line. The short joins let the main thread run
+    its signal handler while it waits."""
+    box: dict = {}
+
+    def work():
+        try:
+            client.execute(stderr=err)
+        except BaseException as exc:  # noqa: BLE001 (handed to the main thread, raised there)
+            box["exc"] = exc
+
+    worker = threading.Thread(target=work, name="report-notebook", daemon=True)
+    worker.start()
+    while worker.is_alive():
+        worker.join(0.1)
+    if "exc" in box:
+        raise box["exc"]
+
+
 def build_html(cfg: dict) -> str:
     """Execute the notebook and return the HTML (heavy imports happen here only)."""
     import jupytext
@@ -130,7 +205,7 @@ def build_html(cfg: dict) -> str:
                             resources={"metadata": {"path": str(ROOT)}})
     with tempfile.TemporaryFile() as err:  # the kernel's stderr, shown only on failure
         try:
-            client.execute(stderr=err)
+            execute_off_main_thread(client, err)
         except Exception:
             err.seek(0)
             sys.stderr.write(err.read().decode(errors="replace"))
@@ -155,6 +230,8 @@ def report_stage(cfg: dict) -> dict:
     from stppc import store
 
     validate(cfg)
+    if problems := input_damage(cfg):  # before anything is computed or written
+        raise damage_error(cfg["results"], problems)
     found = inputs(cfg)
     code = [Path(cfg["notebook"])] + [ROOT / c for c in CODE]
     scenario = provenance(cfg["results"], cfg["figures"], cfg)
@@ -174,8 +251,11 @@ def report_stage(cfg: dict) -> dict:
         timer = tracking.Timer()
         table = scenario_path(cfg)
         io.write_json(scenario, table)  # before the notebook, which reads it
-        html = build_html(cfg).encode()
-        io.write_bytes(html, out)
+        html = build_html(cfg)
+        if DAMAGED_MARK in html:  # an input changed while the notebook ran: not a good report
+            raise store.RunDamaged(f"{out}: the notebook found inputs that do not verify; "
+                                   "not written (run the report again)")
+        io.write_bytes(html.encode(), out)
         rec = store.sealed({
             "stage": "report", "key": key, "status": "ok",
             "files": store.manifest(out.parent, [out.name, table.name]),
@@ -189,6 +269,7 @@ def report_stage(cfg: dict) -> dict:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="report")
+@stops_on_damage("report")
 @guarded
 def main(cfg: DictConfig) -> dict:
     rec = report_stage(plain(cfg))

@@ -42,6 +42,7 @@ another config (the stages after it are not run: they would read its results).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import re
 import sys
@@ -68,6 +69,8 @@ RESULTS_ROOT, BUILD_ROOT, DEFAULT_NAME = Path("results"), Path("reports/build"),
 #: Names a result set cannot take (the default set's, and the figures directory of the default
 #: build directory).
 RESERVED_NAMES = frozenset({DEFAULT_NAME, "figures"})
+#: Longest file name and path (Linux); the result set's locations leave room below them.
+NAME_MAX, PATH_MAX = 255, 4096
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 #: Keys of the figures and report configs that only say where files are or how long to wait:
 #: not a difference from the paper scenario worth reporting.
@@ -96,6 +99,19 @@ class Context:
         self.force = force
         #: extra overrides of single stages, by stage name
         self.stage_overrides = dict(stage_overrides or {})
+        #: the stage running now (for the line of an interruption)
+        self.current: str | None = None
+        #: composed stage configs (:meth:`stage_config`): checked before the first stage
+        #: and run with, composed once (a composition costs a quarter of a second)
+        self._configs: dict[tuple, dict] = {}
+
+    def target(self, stage: str) -> tuple[Path, str]:
+        """What ``stage`` writes and its kind (:func:`pipelines.common.kept_text`)."""
+        if stage == "figures":
+            return self.build / "figures", "run"
+        if stage == "report":
+            return self.build / "report.html", "report"
+        return self.results / stage, "container" if stage == "ablate" else "run"
 
     def for_stage(self, stage: str) -> list[str]:
         """The overrides of one stage: the shared ones (simulation stages only), the driver's
@@ -112,15 +128,37 @@ class Context:
         and output keys), as :func:`recorded_overrides` reads them back from a record."""
         return semantic_overrides(self.for_stage(stage), DRIVER_DEFAULTS.get(stage, ()))
 
+    def stage_args(self, stage: str) -> list[str]:
+        """The overrides ``stage`` is composed with: its locations in this result set and
+        :meth:`for_stage`."""
+        if stage == "figures":
+            return [f"results={self.results}", f"out_dir={self.build / 'figures'}",
+                    *self.for_stage("figures")]
+        if stage == "report":
+            return [f"results={self.results}", f"figures={self.build / 'figures'}",
+                    f"out={self.build / 'report.html'}", *self.for_stage("report")]
+        return [*self.for_stage(stage), f"out_dir={self.results / stage}"]
+
+    def stage_config(self, stage: str) -> dict:
+        """The plain config ``stage`` runs with (a copy: stages may change theirs), composed
+        once per driver run and set of overrides. Needs :func:`hydra_session` the first
+        time."""
+        key = (stage, self.force, *self.stage_args(stage))  # the overrides may change
+        if key not in self._configs:
+            self._configs[key] = self.compose(CONFIG_NAME[stage], self.stage_args(stage))
+        return copy.deepcopy(self._configs[key])
+
     def compose(self, config_name: str, overrides=()) -> dict:
         """The plain resolved config of ``config_name`` with ``overrides`` (as the entry
         points compose it)."""
         from hydra import compose
 
-        from pipelines.common import plain
+        from pipelines.common import plain, quote_path_overrides
 
         extra = ["force=true"] if self.force else []
-        return plain(compose(config_name=config_name, overrides=[*overrides, *extra]))
+        # the paths of a result set may hold any character (quoted for Hydra's grammar)
+        return plain(compose(config_name=config_name,
+                             overrides=quote_path_overrides([*overrides, *extra])))
 
 
 # --------------------------------------------------------------------------- stages
@@ -134,20 +172,27 @@ def _stage_present(stage: str) -> bool:
 
 def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
     """Call a simulation stage function ``fn(cfg, out, overrides=...)`` as its entry point
-    does: the stage commits through :func:`stppc.tracking.tracked_run`."""
+    does: the stage commits through :func:`stppc.tracking.tracked_run`, its record marked
+    as a stage of the result set ``ctx.results`` (:func:`stppc.tracking.result_set`: a
+    stage run alone into it later keeps the named-set rule)."""
+    from stppc import tracking
+
     ov = [*ctx.for_stage(stage), *(["force=true"] if ctx.force else [])]
-    return fn(cfg, out, overrides=ov)
+    ident = {"results": str(ctx.results.absolute()), "overrides": ctx.requested(stage),
+             "driver_defaults": list(DRIVER_DEFAULTS.get(stage, ()))}
+    with tracking.result_set(ident):
+        return fn(cfg, out, overrides=ov)
 
 
-def _sim_stage(ctx: Context, stage: str, config_name: str, load) -> Outcome:
+def _sim_stage(ctx: Context, stage: str, load) -> Outcome:
     """A simulation stage writing ``<results>/<stage>``: reused when its run record matches
     the composed config and the code (checked before ``load`` imports the stage's module,
     which may pull in numba); else run through the function ``load()`` returns."""
     from stppc import tracking
 
     out = ctx.results / stage
-    cfg = ctx.compose(config_name, [*ctx.for_stage(stage), f"out_dir={out}"])
-    if tracking.reusable(out, cfg, force=ctx.force) is not None:
+    cfg = ctx.stage_config(stage)
+    if tracking.reuse(out, cfg, stage) is not None:
         return Outcome("reused", str(out))
     rec = _tracked(stage, load(), cfg, out, ctx)
     return Outcome("reused" if rec.get("reused") else "computed", str(out),
@@ -167,7 +212,7 @@ def run_simulate(ctx: Context) -> Outcome:
 
         return stages.simulate_stage
 
-    return _sim_stage(ctx, "simulate", "config", load)
+    return _sim_stage(ctx, "simulate", load)
 
 
 def run_compare(ctx: Context) -> Outcome:
@@ -177,7 +222,7 @@ def run_compare(ctx: Context) -> Outcome:
     import pipelines.compare  # noqa: F401  (registers the compare schema with Hydra)
     from stppc import comparison
 
-    o = _sim_stage(ctx, "compare", "compare", lambda: comparison.compare_stage)
+    o = _sim_stage(ctx, "compare", lambda: comparison.compare_stage)
     rec = o.extra.get("record")
     if rec:
         o.detail = f"STPPC {rec['stppc_status']}, baseline {rec['baseline_status']}"
@@ -194,7 +239,7 @@ def run_ablate(ctx: Context) -> Outcome:
 
         return ablate.standard_set
 
-    o = _sim_stage(ctx, "ablate", "ablate", load)
+    o = _sim_stage(ctx, "ablate", load)
     if o.state != "reused" and o.extra["record"]["status"] != "ok":
         o.state, o.detail = "failed", f"jobs: {o.extra['record'].get('jobs')}"
     return o
@@ -204,8 +249,7 @@ def run_figures(ctx: Context) -> Outcome:
     from pipelines.figures import figures_stage
 
     out = ctx.build / "figures"
-    cfg = ctx.compose("figures", [f"results={ctx.results}", f"out_dir={out}",
-                                  *ctx.for_stage("figures")])
+    cfg = ctx.stage_config("figures")
     rec = figures_stage(cfg)
     n = sum(1 for f in rec["figures"] if f.startswith("fig"))
     detail = f"{n} of 8 paper figures"
@@ -220,8 +264,7 @@ def run_report(ctx: Context) -> Outcome:
     from pipelines.report import report_stage
 
     out = ctx.build / "report.html"
-    cfg = ctx.compose("report", [f"results={ctx.results}", f"figures={ctx.build / 'figures'}",
-                                 f"out={out}", *ctx.for_stage("report")])
+    cfg = ctx.stage_config("report")
     rec = report_stage(cfg)
     return Outcome("reused" if rec["reused"] else "computed", str(out), "",
                    {"scenario": rec.get("scenario")})
@@ -238,7 +281,7 @@ def run_robustness(ctx: Context) -> Outcome:
 
         return robustness.robustness_stage
 
-    return _sim_stage(ctx, "robustness", "robustness", load)
+    return _sim_stage(ctx, "robustness", load)
 
 
 RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablate,
@@ -258,13 +301,11 @@ def _key(override: str) -> str:
 
 
 def semantic_overrides(items, driver_defaults=()) -> list[str]:
-    """The overrides among ``items`` that change what a stage computes: without output and
-    control keys (``out_dir``, ``force``, ...: :data:`stppc.tracking.NON_SEMANTIC_KEYS`) and
-    without the driver's own defaults of the stage."""
-    from stppc.tracking import NON_SEMANTIC_KEYS
+    """The overrides among ``items`` that change what a stage computes
+    (:func:`stppc.tracking.semantic_overrides`)."""
+    from stppc.tracking import semantic_overrides as semantic
 
-    return [o.strip() for o in items or () if _key(o) not in NON_SEMANTIC_KEYS
-            and o.strip() not in driver_defaults]
+    return semantic(items, driver_defaults)
 
 
 def recorded_overrides(stage: str, record: dict | None, driver_defaults=None) -> list[str]:
@@ -340,7 +381,15 @@ def reference_config(stage: str, driver_defaults=None) -> dict:
 
     defaults = DRIVER_DEFAULTS.get(stage, ()) if driver_defaults is None else driver_defaults
     extra = ["out_dir=reference"] if stage in SIM_STAGES else []
-    return plain(compose(config_name=CONFIG_NAME[stage], overrides=[*defaults, *extra]))
+    key = (stage, tuple(defaults))
+    if key not in _REFERENCE:  # the same in every call of one process: composed once
+        _REFERENCE[key] = plain(compose(config_name=CONFIG_NAME[stage],
+                                        overrides=[*defaults, *extra]))
+    return copy.deepcopy(_REFERENCE[key])
+
+
+#: Default configs composed so far (:func:`reference_config`).
+_REFERENCE: dict[tuple, dict] = {}
 
 
 def _code_columns(rec: dict) -> dict:
@@ -456,7 +505,10 @@ def replacement_conflict(ctx: Context, only=None) -> str | None:
     A computing stage about to run conflicts when its record in ``ctx.results`` carries
     user overrides (:func:`recorded_overrides`) other than the ones given now. A set built
     without overrides (the paper scenario) may be replaced: plain ``make reproduce``
-    rebuilds it."""
+    rebuilds it. The rule itself is :func:`stppc.tracking.overrides_conflict`, which a stage
+    run alone into the set applies too."""
+    from stppc.tracking import overrides_conflict
+
     old, new = {}, {}
     for stage in SIM_STAGES:
         if only and stage not in only:
@@ -465,7 +517,7 @@ def replacement_conflict(ctx: Context, only=None) -> str | None:
         was, now = recorded_overrides(stage, rec), ctx.requested(stage)
         if rec is not None:
             old[stage], new[stage] = was, now
-    if not any(old.values()) or all(sorted(old[s]) == sorted(new[s]) for s in old):
+    if not overrides_conflict(old, new):
         return None
     was, now = args_text(old), args_text(new)
     where = str(ctx.results)
@@ -552,7 +604,7 @@ def reproduce(ctx: Context, only=None) -> dict:
 
     from pipelines.common import CONF_DIR
     from stppc.errors import ConfigError
-    from stppc.store import RunBusy
+    from stppc.store import RunBusy, RunDamaged
     from stppc.tracking import StageFailed
 
     outcomes = {}
@@ -560,6 +612,7 @@ def reproduce(ctx: Context, only=None) -> dict:
         for k, stage in enumerate(STAGES, 1):
             if only and stage not in only:
                 continue
+            ctx.current = stage
             line(k, stage, "...")
             t0 = time.perf_counter()
             try:
@@ -572,6 +625,8 @@ def reproduce(ctx: Context, only=None) -> dict:
                 o = Outcome("busy", "", str(exc))
             except StageFailed as exc:  # one line; the attempt is recorded
                 o = Outcome("failed", "", str(exc))
+            except RunDamaged as exc:  # a reader's input does not verify: one line naming it
+                o = Outcome("failed", "", str(exc))
             except Exception as exc:  # noqa: BLE001 - report the failure, run what still can
                 traceback.print_exc()
                 o = Outcome("failed", "", f"{type(exc).__name__}: {exc}")
@@ -581,6 +636,11 @@ def reproduce(ctx: Context, only=None) -> dict:
                  + (f"  ({o.detail})" if o.detail else ""))
             if o.state == "busy":  # the stages after it build on its results: run none
                 o.extra["not_run"] = [t for t in STAGES[k:] if not only or t in only]
+                break
+            if o.state == "failed" and stage == "figures":  # the report shows its figures
+                o.extra["not_run"] = [t for t in STAGES[k:] if not only or t in only]
+                for later in o.extra["not_run"]:
+                    line(STAGES.index(later) + 1, later, "not run (figures failed)")
                 break
     return outcomes
 
@@ -610,7 +670,9 @@ def summary(ctx: Context, outcomes: dict, wall: float) -> int:
         for name, why in sorted(fig.extra["missing"].items()):
             print(f"  missing figure {name}: {why}")
     for s in failed:
-        print(f"  FAILED stage {s}: {outcomes[s].detail}")
+        later = outcomes[s].extra.get("not_run", [])
+        print(f"  FAILED stage {s}: {outcomes[s].detail}"
+              + (f"; not run after it: {', '.join(later)}" if later else ""))
     busy = [s for s, o in outcomes.items() if o.state == "busy"]
     for s in busy:
         later = outcomes[s].extra.get("not_run", [])
@@ -629,6 +691,14 @@ def _not_a_directory(path) -> str | None:
     import os
 
     p = Path(path).absolute()
+    # room for what the stages add: ``.<name>.stppc`` sidecars, staging and file names
+    longest = max((len(os.fsencode(part)) for part in p.parts), default=0)
+    if longest > NAME_MAX - 16:
+        return (f"a name in it is {longest} bytes long; the file system allows "
+                f"{NAME_MAX} with room for the stages' own names")
+    if len(os.fsencode(str(p))) > PATH_MAX - 512:
+        return (f"is {len(os.fsencode(str(p)))} bytes long; paths below it would exceed "
+                f"the file system's {PATH_MAX}")
     for q in [p, *p.parents]:
         if q.exists():
             if not q.is_dir():
@@ -639,19 +709,83 @@ def _not_a_directory(path) -> str | None:
     return None
 
 
+def bad_paths(ctx: Context, only=None) -> str | None:
+    """Why the locations or the stage configs cannot work, as one line, before any stage
+    runs (None: they can): ``--results``/``--build`` a file, under a file, unwritable or a
+    name too long for the file system; an override of any requested stage that Hydra or
+    the schema refuses (a later stage's bad value would otherwise surface after the
+    simulation stages computed); the report's notebook or reconstruction file missing."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from stppc.errors import ConfigError
+
+    for flag, path in (("--results", ctx.results), ("--build", ctx.build)):
+        if problem := _not_a_directory(path):
+            return f"{flag} {path}: {problem}"
+    with hydra_session():
+        for stage in STAGES:
+            if (only and stage not in only) or not (ROOT / "conf" /
+                                                     f"{CONFIG_NAME[stage]}.yaml").is_file():
+                continue
+            try:
+                cfg = ctx.stage_config(stage)
+                if stage == "figures":  # its values (dpi, formats): no heavy import
+                    from pipelines.figures import validate
+
+                    validate(cfg)
+                if stage == "report":  # its values (timeout, notebook), not yet its inputs
+                    from pipelines.report import validate as validate_report
+
+                    validate_report({**cfg, "results": str(ROOT)})
+            except (ConfigError, HydraException, OmegaConfBaseException) as exc:
+                text = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+                return f"{stage}: {text}"
+            for key in ("reconstruction",) if stage == "report" else ():
+                if not Path(str(cfg.get(key))).is_file():
+                    return f"report: invalid config {key}={cfg.get(key)!r}: no such file"
+    return None
+
+
 def main(argv=None) -> int:
+    """``python -m pipelines.reproduce``: the exit status (0 done, 1 a stage failed, 2 bad
+    input, 3 busy; 130 or 143 interrupted by SIGINT or SIGTERM, with one line naming the
+    stage and what was kept, the stage's child processes ended and its staging removed)."""
+    from pipelines.common import exit_status, interruptible, kept_text, nested_children
+
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    box: list = []
+    with nested_children() as nested, interruptible(final=argv is None):
+        try:
+            return _main(args, box)
+        except KeyboardInterrupt as exc:
+            ctx = box[0] if box else None
+            if not nested:
+                sys.stdout.flush()
+                if ctx is None or ctx.current is None:
+                    print("reproduce: interrupted before any stage ran; nothing was written",
+                          file=sys.stderr, flush=True)
+                else:
+                    print(f"reproduce: interrupted in {ctx.current}; "
+                          f"{kept_text(*ctx.target(ctx.current))}", file=sys.stderr, flush=True)
+            return exit_status(exc)
+
+
+def _main(args, box: list) -> int:
     t0 = time.perf_counter()
     try:
         shared, own = split_overrides(args.overrides)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    for flag, path in (("--results", args.results), ("--build", args.build)):
-        if problem := _not_a_directory(path):
-            print(f"error: {flag} {path}: {problem}", file=sys.stderr)
-            return 2
-    ctx = Context(args.results, args.build, shared, force=args.force, stage_overrides=own)
+    # outputs go where the command runs (like Hydra's outputs/); the repository's own files
+    # (conf/, the notebook, the reconstruction notes) are found from any directory
+    ctx = Context(Path(args.results), Path(args.build), shared, force=args.force,
+                  stage_overrides=own)
+    box.append(ctx)
+    if problem := bad_paths(ctx, args.only):
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     if not args.replace and (conflict := replacement_conflict(ctx, args.only)):
         print(f"error: {conflict}", file=sys.stderr)
         return 2

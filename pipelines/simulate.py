@@ -19,14 +19,15 @@ def simulate(cfg: dict, out_dir, overrides=None) -> dict:
     verifies is returned before the simulation code is imported: numba, scipy and the
     kernels cost about a second per process, which a rerun of a finished sweep would pay in
     every worker only to find that there is nothing to do. The check is the stage's own
-    first step (:func:`stppc.tracking.reusable` after :func:`stppc.store.check_target`,
+    first step (:func:`stppc.tracking.reuse` after :func:`stppc.store.check_target`,
     read without the lock, quiet); anything else goes to the stage, which repeats it."""
     from stppc import store, tracking
 
-    target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir)
-    rec = tracking.reusable(target, cfg, force=bool(cfg.get("force")), quiet=True)
+    target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
+                                stage="simulate")
+    rec = tracking.reuse(target, cfg, "simulate")
     if rec is not None:
-        return {**rec, "reused": True}
+        return rec
     from stppc import stages
 
     return stages.simulate_stage(cfg, out_dir, overrides=overrides)

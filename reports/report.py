@@ -43,19 +43,52 @@ from pathlib import Path
 import pandas as pd
 from IPython.display import HTML, Markdown, display
 
-from stppc import tracking
+from stppc import store, tracking
 from stppc.figures import CAPTIONS as CAPTION  # the paper's figure captions, verbatim
 
 pd.set_option("display.max_rows", 200)
 R, FIG = Path(RESULTS), Path(FIGURES)
 
 
-def load(rel):
-    p = R / rel
-    return pd.read_parquet(p) if p.is_file() else None
+#: Run directory -> why it does not verify: its sections say so in red, never show its values.
+BROKEN = {}
+#: Run directory -> why it cannot be verified (a record of an older version, without seal or
+#: checksums): shown, under a note saying so.
+UNVERIFIED = {}
+_STATES = {}
+
+
+def run_record(run_dir):
+    """The record of the run in ``run_dir`` when it verifies (the store's verified-read path,
+    ``stppc.store.run_state``), else None: absent, or damaged (then noted in BROKEN)."""
+    d = Path(run_dir)
+    if d not in _STATES:
+        _STATES[d] = store.run_state(d)
+        if _STATES[d][0] == "damaged":
+            BROKEN[d] = _STATES[d][2]
+        elif _STATES[d][0] == "legacy":
+            UNVERIFIED[d] = _STATES[d][2]
+    return _STATES[d][1]
+
+
+def load(rel, base=None):
+    """A table of a run under RESULTS (``stage/name.parquet``), read only from a run that
+    verifies and whose record lists it; None when absent or damaged (see BROKEN)."""
+    p = (base or R) / rel
+    rec = run_record(p.parent)
+    if rec is not None and p.parent in UNVERIFIED:  # no checksums to read it against
+        return pd.read_parquet(p) if p.is_file() else None
+    if rec is None or p.name not in (rec.get("files") or {}):
+        return None
+    try:
+        return store.read_table(p.parent, p.name, rec)
+    except store.RunDamaged as exc:
+        BROKEN[p.parent] = str(exc)
+        return None
 
 
 def record(path):
+    """A JSON file that is not a run record (the scenario table, the golden files)."""
     p = Path(path)
     return json.loads(p.read_text()) if p.is_file() else None
 
@@ -84,9 +117,21 @@ def missing_box(what):
             f"not available: {html.escape(what)}</div>")
 
 
-sim_rec = record(R / "simulate/run.json")
-cmp_rec = record(R / "compare/run.json")
-fig_rec = record(FIG / "run.json") or {}
+def damaged_box(why):
+    return (f'<div class="damaged" style="border:3px solid #c00;background:#fdd;padding:6px;'
+            f'color:#c00;font-weight:bold">does not verify: {html.escape(why)}</div>')
+
+
+def unavailable(run_dir, what):
+    """The box of a section without its input: red when the run does not verify."""
+    d = Path(run_dir)
+    return damaged_box(BROKEN[d]) if d in BROKEN else missing_box(what)
+
+
+sim_rec = run_record(R / "simulate")
+cmp_rec = run_record(R / "compare")
+fig_rec = run_record(FIG) or {}
+FIG_OK = FIG not in BROKEN  # the figure files are shown only from a figures run that verifies
 claims = load("compare/claims.parquet")
 metrics = load("compare/metrics.parquet")
 ablation = load("ablate/ablation_summary.parquet")
@@ -120,6 +165,12 @@ def diff_box(stage, what="This"):
             f'background:#fff4e5;padding:4px 8px;margin:6px 0">{html.escape(what)} is from the '
             f'<b>{stage}</b> stage, which did <b>not</b> run the paper scenario: {items}.</div>')
 
+
+if UNVERIFIED:
+    display(HTML('<div class="unverified" style="border:2px solid #c60;background:#fff4e5;'
+                 'padding:6px">Read without verification (records of an older version, '
+                 "without checksums; recompute them to have them checked): "
+                 + "; ".join(html.escape(w) for w in UNVERIFIED.values()) + "</div>"))
 
 missing_stages = [s for s, ok in {"simulate": sim_rec is not None,
                                   "compare": cmp_rec is not None,
@@ -210,7 +261,7 @@ display(Markdown("\n".join(lines)))
 VERDICT_STYLE = {"reproduced": "background:#d8f3e6", "not reproduced": "background:#fadbd8",
                  "reproduced under assumption": "background:#fdebd0"}
 if claims is None:
-    display(HTML(missing_box("compare/claims.parquet (claims stage not run)")))
+    display(HTML(unavailable(R / "compare", "compare/claims.parquet (claims stage not run)")))
 else:
     display(HTML(diff_box("compare", "Every claim below")))
     head = ["claim", "statement", "verdict", "measured", "threshold", "evidence",
@@ -309,7 +360,9 @@ def claims_for(k):
 for k in range(1, 9):
     name = f"fig{k}"
     png = FIG / f"{name}.png"
-    if png.is_file():
+    if not FIG_OK:
+        body = damaged_box(BROKEN[FIG])
+    elif png.is_file():
         body = img_tag(png, f"Figure {k}")
     else:
         body = missing_box(f"{name}.png ({fig_rec.get('missing', {}).get(name, 'not drawn')})")
@@ -329,8 +382,10 @@ for k in range(1, 9):
 
 # %%
 extras = [p for p in sorted(FIG.glob("extra_*.png"))
-          if not p.stem.startswith("extra_designs_")]  # those: "Saturation-handling designs"
-if not extras:
+          if not p.stem.startswith("extra_designs_")] if FIG_OK else []
+if not FIG_OK:
+    display(HTML(damaged_box(BROKEN[FIG])))
+elif not extras:
     display(HTML(missing_box("no extra figures (claims/ablation tables absent)")))
 for p in extras:
     stage = "ablate" if p.stem.startswith("extra_ablation") else "compare"
@@ -353,7 +408,7 @@ def details(summary_text, table_html):
 
 
 if metrics is None:
-    display(HTML(missing_box("compare/metrics.parquet (compare stage not run)")))
+    display(HTML(unavailable(R / "compare", "compare/metrics.parquet (compare stage not run)")))
 else:
     from stppc.metrics import worst_over_agents
 
@@ -393,7 +448,8 @@ HEADLINE = ("completed", "singularity_time", "t_enter_bounds", "max_abs_zeta_aft
             "rms_tracking_error_after_T_b", "sat_fraction", "obs_nrmse_2", "peak_abs_U_1",
             "growth_ratio_aux", "control_energy")
 if ablation is None:
-    display(HTML(missing_box("ablate/ablation_summary.parquet (ablate stage not run)")))
+    display(HTML(unavailable(R / "ablate", "ablate/ablation_summary.parquet (ablate stage not "
+                             "run)")))
 else:
     display(HTML(diff_box("ablate", "Every ablation job")))
     jobs = ablation.drop_duplicates("job").set_index("job")[["status", "event_time",
@@ -460,16 +516,25 @@ else:
 # `make reproduce` runs a reduced design (64 points); `make robustness` the full one (512).
 
 # %%
-RB = R / "robustness_full"  # make robustness (full design) if it was run, else make reproduce's
-if not (RB / "robustness.parquet").is_file():
-    RB = R / "robustness"
-if not (RB / "robustness.parquet").is_file():
-    display(HTML(missing_box("results/paper/robustness/robustness.parquet (run make robustness "
-                             "or make reproduce)")))
+def robustness_dir(table):
+    """make robustness's full design (robustness_full/) when that run holds ``table`` or does
+    not verify (a damaged run is said so, not passed over for the reduced one), else make
+    reproduce's robustness/ (the choice the figures stage makes too)."""
+    full = R / "robustness_full"
+    rec = run_record(full)
+    if full in BROKEN or (rec is not None and table in (rec.get("files") or {})):
+        return full
+    return R / "robustness"
+
+
+RB = robustness_dir("robustness.parquet")
+rob = load("robustness.parquet", RB)
+if rob is None:
+    display(HTML(unavailable(RB, f"{RB}/robustness.parquet (run make robustness or make "
+                             "reproduce)")))
 else:
     display(HTML(diff_box("robustness", "Every table of this section")))
-    rob = pd.read_parquet(RB / "robustness.parquet")
-    rec = json.loads((RB / tracking.RECORD_NAME).read_text()) if (RB / tracking.RECORD_NAME).is_file() else {}
+    rec = run_record(RB) or {}
     n_pts = int(rob["n"].max())
     display(Markdown(
         f"From `{RB.name}/`: **{n_pts} design points** (seed and size in the run record; config hash "
@@ -489,11 +554,11 @@ else:
     wide = wide.astype(object).where(wide.notna(), "")
     display(HTML(wide.reset_index().to_html(index=False, classes="robustness")))
 
-    if (RB / "sensitivity.parquet").is_file():
+    sens = load("sensitivity.parquet", RB)
+    if sens is not None:
         from stppc.figures import render
         from stppc.robustness import deciders, sensitivity_figure
 
-        sens = pd.read_parquet(RB / "sensitivity.parquet")
         display(Markdown("### Sensitivity: which unspecified parameter decides each claim"))
         dec = deciders(sens)
         display(HTML(dec.map(fmt).to_html(index=False)))
@@ -503,8 +568,8 @@ else:
                      "of its measured value, by parameter (stppc.robustness.sensitivity_figure)"
                      "</figcaption></figure>"))
 
-    if (RB / "calibration.parquet").is_file():
-        cal = pd.read_parquet(RB / "calibration.parquet")
+    cal = load("calibration.parquet", RB)
+    if cal is not None:
         display(Markdown(
             "### Calibration to the paper's numbers\n\nValues of the unspecified parameters, "
             "inside their ranges, that best match what the paper reports numerically (saturation "
@@ -529,11 +594,8 @@ else:
 
 # %%
 designs = load("compare/designs.parquet")
-RBD = R / "robustness_full"  # the directory the figures stage draws extra_designs_rms from
-if not (RBD / "robustness_design_points.parquet").is_file():
-    RBD = R / "robustness"
-rdesigns = (pd.read_parquet(RBD / "robustness_designs.parquet")
-            if (RBD / "robustness_designs.parquet").is_file() else None)
+RBD = robustness_dir("robustness_design_points.parquet")  # as the figures stage chooses
+rdesigns = load("robustness_designs.parquet", RBD)
 #: Columns of the leaderboard from designs.parquet: (metric, header).
 PAPER_COLS = (("completed", "completes"), ("singularity_time", "singular at"),
               ("inside_bounds_after_T_a", "inside own bounds after T_a"),
@@ -694,12 +756,16 @@ def robustness_text():
 
 def designs_figure(name, caption, stage):
     png = FIG / f"{name}.png"
-    body = (img_tag(png, name, "80%") if png.is_file() else missing_box(
+    body = damaged_box(BROKEN[FIG]) if not FIG_OK else (
+        img_tag(png, name, "80%") if png.is_file() else missing_box(
         f"{name}.png ({fig_rec.get('missing', {}).get(name, 'not drawn')})"))
     return (f'<figure id="{name}" class="designs-figure">{body}<figcaption>'
             f"{html.escape(caption)}{diff_box(stage, 'This figure')}</figcaption></figure>")
 
 
+for run in (R / "compare", RBD):
+    if run in BROKEN:
+        display(HTML(damaged_box(BROKEN[run])))
 if designs is None and rdesigns is None:
     display(HTML(missing_box("compare/designs.parquet and robustness/robustness_designs.parquet "
                              "(compare and robustness stages not run, or run without designs)")))
@@ -849,3 +915,9 @@ display(Markdown(
     f"Report built {datetime.now(UTC).isoformat(timespec='seconds')} from commit "
     f"`{now['git_commit']}` (dirty: {now['git_dirty']}), stppc {now['package_version']}, code "
     f"fingerprint `{tracking.code_fingerprint()}`."))
+
+# %%
+if BROKEN:  # said once more at the end: this report must not be taken for a good one
+    display(HTML('<div class="damaged" id="damaged" style="border:3px solid #c00;background:#fdd;'
+                 'padding:6px;color:#c00"><b>Inputs that do not verify</b> (their sections show '
+                 "no values): " + "; ".join(html.escape(w) for w in BROKEN.values()) + "</div>"))

@@ -15,7 +15,12 @@ one it replaces without being asked (``--allow-fewer``). Hydra calls the aggrega
 a multirun (``pipelines.ablate.AblationSummary``) but skips that callback when a job fails,
 hence the standalone command::
 
-    python -m stppc.ablation aggregate SWEEP_DIR
+    python -m stppc.ablation aggregate SWEEP_DIR [--out PATH]
+
+Over a finished container run that verifies (the standard set's directory) it is a reader:
+it prints the verified summary and writes nothing (``--out PATH`` writes the summary
+elsewhere); it rewrites only an unfinished or damaged summary, and never one already built
+from exactly the current job records (:func:`summary_current`).
 
 :data:`STANDARD_SET` is the set ``make ablate`` runs.
 """
@@ -166,28 +171,74 @@ def previous_jobs(sweep_dir) -> dict:
         return {}
 
 
+def summary_current(path, digests: dict, config_hash: str | None = None) -> bool:
+    """Whether the summary file ``path`` was built from exactly the job records ``digests``
+    (and carries ``config_hash`` when given) and still reads: rewriting it would change
+    nothing but its bytes."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    try:
+        meta = io.parquet_metadata(path)
+        io.read_parquet(path)
+    except io.CorruptFileError:
+        return False
+    if dict(meta.get("jobs") or {}) != digests:
+        return False
+    return config_hash is None or meta.get("config_hash") == config_hash
+
+
 def aggregate(sweep_dir, write: bool = True, jobs=None, allow_fewer: bool = False,
-              config_hash: str | None = None) -> pd.DataFrame:
+              config_hash: str | None = None, out=None) -> pd.DataFrame:
     """Summarise the job runs of ``sweep_dir`` (finished or failed) into one table and, with
-    ``write``, save it as ``<sweep_dir>/ablation_summary.parquet`` with the job records it
-    aggregated (name and sha256) in its metadata.
+    ``write``, save it as ``out`` (default ``<sweep_dir>/ablation_summary.parquet``) with the
+    job records it aggregated (name and sha256) in its metadata. A summary already built from
+    exactly these job records is left as it is (:func:`summary_current`).
 
     Never silently: a job run that does not verify raises :class:`DamagedJobs`, and a
     summary that would hold fewer jobs than the one it replaces raises it too (naming the
     jobs gone) unless ``allow_fewer``."""
     df, digests = summarise_jobs(sweep_dir, jobs)
-    before = previous_jobs(sweep_dir)
+    dest = Path(sweep_dir) / SUMMARY_NAME if out is None else Path(out)
+    before = previous_jobs(sweep_dir) if out is None else {}
     gone = sorted(set(before) - set(df["job"]))
     if write and gone and not allow_fewer:
         raise DamagedJobs(f"the summary of {sweep_dir} would lose {len(gone)} job(s) it held "
                           f"({', '.join(gone)}); rerun their sweep, or aggregate with "
                           "--allow-fewer to drop them")
-    if write:
+    if write and not summary_current(dest, digests, config_hash):
         meta = {"jobs": digests}
         if config_hash:
             meta["config_hash"] = config_hash
-        io.write_parquet(df, Path(sweep_dir) / SUMMARY_NAME, metadata=meta)
+        io.write_parquet(df, dest, metadata=meta)
     return df
+
+
+def finished_container(sweep_dir) -> bool:
+    """Whether ``sweep_dir`` is a finished container run (the standard set's record) that
+    verifies, its summary among the files it lists: its summary is then read, never
+    rewritten."""
+    rec = tracking.load_record(sweep_dir)
+    if rec is None or "children" not in rec or SUMMARY_NAME not in (rec.get("files") or {}):
+        return False
+    return rec.get("status") in tracking.TERMINAL_STATUSES and not store.verify(sweep_dir,
+                                                                              strict=False)
+
+
+def _out_problem(out: Path, sweep_dir: Path) -> str | None:
+    """Why ``--out`` cannot take a summary (inside a run, a ``.git`` directory, a
+    directory, the sweep's own summary), or None."""
+    target = out.absolute()
+    if target == (sweep_dir / SUMMARY_NAME).absolute():
+        return "is the sweep's own summary; name a file elsewhere"
+    if target.is_dir():
+        return "is a directory; name a file"
+    if store._in_git(target.parent) is not None:
+        return "lies inside a git directory"
+    for p in target.parents:
+        if (p / tracking.RECORD_NAME).is_file():
+            return f"lies inside the run directory {p}, which is immutable"
+    return None
 
 
 def headline(summary: pd.DataFrame, names=("completed", "singularity_time",
@@ -212,23 +263,36 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m stppc.ablation",
                                 description="Aggregate an ablation sweep directory.")
     sub = p.add_subparsers(dest="cmd", required=True)
-    agg = sub.add_parser("aggregate", help=f"write <SWEEP_DIR>/{SUMMARY_NAME}")
+    agg = sub.add_parser("aggregate", help=f"write <SWEEP_DIR>/{SUMMARY_NAME} (a finished, "
+                         "verified run is only read)")
     agg.add_argument("sweep_dir")
     agg.add_argument("--allow-fewer", action="store_true",
                      help="write a summary with fewer jobs than the one it replaces")
+    agg.add_argument("--out", metavar="PATH", help="write the summary to PATH instead "
+                     "(the sweep directory is then only read)")
     args = p.parse_args(argv)
-    if not Path(args.sweep_dir).is_dir():
+    sweep = Path(args.sweep_dir)
+    if not sweep.is_dir():
         print(f"error: not a directory: {args.sweep_dir}", file=sys.stderr)
         return 2
+    out = Path(args.out) if args.out else None
+    if out is not None and (why := _out_problem(out, sweep)):
+        print(f"error: invalid --out {args.out}: {why}; nothing written", file=sys.stderr)
+        return 2
     try:
-        summary = aggregate(args.sweep_dir, allow_fewer=args.allow_fewer)
-    except DamagedJobs as exc:
+        if out is None and finished_container(sweep):  # a reader: the verified summary
+            summary, dest = io.read_parquet(sweep / SUMMARY_NAME), sweep / SUMMARY_NAME
+            state = " (a finished run: read, not rewritten)"
+        else:
+            summary = aggregate(sweep, allow_fewer=args.allow_fewer, out=out)
+            dest, state = out or sweep / SUMMARY_NAME, ""
+    except (DamagedJobs, io.CorruptFileError) as exc:
         print(f"error: {exc}; nothing written", file=sys.stderr)
         return 1
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(headline(summary).to_string(index=False, float_format=lambda x: f"{x:.4g}"
                                           if math.isfinite(x) else str(x)))
-    print(f"ablation: {_status_line(summary)} -> {Path(args.sweep_dir) / SUMMARY_NAME}")
+    print(f"ablation: {_status_line(summary)} -> {dest}{state}")
     return 0
 
 

@@ -25,6 +25,7 @@ import argparse
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -186,6 +187,49 @@ def row(rec: dict, run_dir: Path, stat: os.stat_result | None = None,
     return out
 
 
+#: Status of a run whose record or files do not verify (:func:`damage_of`).
+DAMAGED = "damaged"
+#: Record fields a damaged run's row keeps: where it is and which sweep and job it belongs to,
+#: not what it says it computed.
+IDENTITY = ("stage", "job_num", "job_name", "job_id", "launcher", "sweep_dir")
+
+
+def legacy(rec: dict) -> bool:
+    """Whether a record was written by an older version, without a seal or checksums: it is
+    read as recorded (``python -m stppc.runs show`` says it is unverified); every record the
+    store commits now is sealed, and an edit of one shows."""
+    return "record_sha256" not in rec
+
+
+def damage_of(run_dir: Path, record_path: Path, rec: dict) -> str | None:
+    """Why the run of ``record_path`` does not verify (naming the file), or None: a committed
+    run through the store's verified-read path (:func:`stppc.store.run_state`: seal, every
+    file's sha256, no unlisted file, each child); a failed attempt's record (no files) by its
+    seal."""
+    from . import store
+
+    if legacy(rec):  # nothing to check it against: read as recorded (see :func:`legacy`)
+        return None
+    if record_path == run_dir / tracking.RECORD_NAME:
+        if "children" in rec and store.holder(run_dir, store.SWEEP_LOCK_NAME) is not None:
+            return None  # a sweep being written: its writer commits the record next
+        state, _, why = store.run_state(run_dir)
+        return why if state == "damaged" else None
+    if "record_sha256" in rec and rec["record_sha256"] != store.seal_of(rec):
+        return f"{record_path}: the record was altered after it was written (seal differs)"
+    return None
+
+
+def damaged_row(rec: dict, run_dir: Path, why: str, stat: os.stat_result | None = None) -> dict:
+    """The row of a run that does not verify: status :data:`DAMAGED`, the reason in
+    ``error``, its place (directory, sweep, job) and nothing it claims to have computed."""
+    out = dict.fromkeys(BASE_COLUMNS)
+    full = row(rec, run_dir, stat, metrics={})
+    out.update({k: full[k] for k in ("run_dir", *IDENTITY, "record_mtime_ns", "record_size")})
+    out.update(status=DAMAGED, error=why)
+    return out
+
+
 def _uniform(col: pd.Series) -> pd.Series:
     """One parquet-storable type per column: numbers, booleans and strings stay as they are;
     a column mixing kinds (e.g. a scalar limit in one run, a per-agent list in another)
@@ -240,12 +284,14 @@ def build(roots=DEFAULT_ROOTS, out=CATALOG_PATH, cache=None) -> pd.DataFrame:
         An earlier catalog whose metrics of unchanged records are taken instead of rereading
         trajectories (default: ``out``).
 
-    An unreadable record is reported and left out.
+    An unreadable record (or one that is not a JSON object) is reported and left out; a run
+    that does not verify (:func:`damage_of`) is listed with status ``damaged`` and the reason
+    in ``error``, without its numbers.
     """
     found = record_files(roots)
     cache = out if cache is None else cache
     cached = _previous_metrics(cache) if cache is not None else {}
-    rows = []
+    rows, sweeps = [], []
     for d, path in progress.track(found, desc="catalog", unit="run"):
         try:
             stat = path.stat()
@@ -253,17 +299,44 @@ def build(roots=DEFAULT_ROOTS, out=CATALOG_PATH, cache=None) -> pd.DataFrame:
         except (OSError, io.CorruptFileError) as exc:
             tracking._warn(f"skipping {path}: {exc}")
             continue
+        if not isinstance(rec, dict):
+            tracking._warn(f"skipping {path}: not a run record (a JSON "
+                           f"{type(rec).__name__ if rec is not None else 'null'})")
+            continue
+        if why := damage_of(d, path, rec):
+            rows.append(damaged_row(rec, d, why, stat))
+            continue
         metrics = None
         if "metrics" not in rec:
             key = (str(d), stat.st_mtime_ns, stat.st_size)
             metrics = cached[key] if key in cached else _fallback_metrics(rec, d)
         rows.append(row(rec, d, stat, metrics))
+        sweeps.append(((rec.get("job") or {}).get("sweep_identity"), rows[-1]))
+    _warn_mixed_sweeps(sweeps)
     # object columns: a column of ints with gaps stays ints (Int64), not floats
     df = _columns(pd.DataFrame(rows, columns=None if rows else BASE_COLUMNS, dtype=object))
     df = order(pd.DataFrame({c: _uniform(df[c]) for c in df.columns}))
     if out is not None:
         io.write_parquet(df, out)
     return df
+
+
+def _warn_mixed_sweeps(sweeps) -> None:
+    """Warn when the job runs of one sweep directory come from different sweeps (``sweeps``:
+    (sweep identity of the record, catalog row) pairs; an identity differs, or some records
+    have none: written before the directory was bound to one sweep): the listing would count
+    them as one sweep."""
+    by_dir: dict = {}
+    for ident, r in sweeps:
+        if r.get("sweep_dir"):
+            by_dir.setdefault(r["sweep_dir"], {}).setdefault(ident, []).append(
+                r.get("job_num"))
+    for sweep, groups in by_dir.items():
+        if len(groups) > 1:
+            parts = "; ".join(f"jobs {', '.join(str(n) for n in sorted(nums, key=str))}"
+                              for nums in groups.values())
+            tracking._warn(f"{sweep} holds the jobs of {len(groups)} different sweeps "
+                           f"({parts}); they are not one sweep")
 
 
 def _columns(df: pd.DataFrame) -> pd.DataFrame:
@@ -313,9 +386,20 @@ def upgrade(df: pd.DataFrame) -> pd.DataFrame:
     return order(df)
 
 
+class NotACatalog(ValueError):
+    """A catalog file that is damaged or not a catalog (the message names the file)."""
+
+
 def load(path=CATALOG_PATH) -> pd.DataFrame:
-    """Read a catalog written by :func:`build` (of this or an older version: :func:`upgrade`)."""
-    return upgrade(io.read_parquet(path))
+    """Read a catalog written by :func:`build` (of this or an older version: :func:`upgrade`);
+    raises :class:`NotACatalog` naming the file when it is damaged or holds another table."""
+    try:
+        df = io.read_parquet(path)
+    except io.CorruptFileError as exc:
+        raise NotACatalog(f"{path}: not a readable catalog ({exc})") from None
+    if "run_dir" not in df.columns:
+        raise NotACatalog(f"{path}: not a run catalog (no run_dir column)")
+    return upgrade(df)
 
 
 def main(argv=None) -> int:
@@ -325,10 +409,26 @@ def main(argv=None) -> int:
                     + ", ".join(DEFAULT_ROOTS) + ")")
     ap.add_argument("--out", default=str(CATALOG_PATH), help="catalog path (default: %(default)s)")
     args = ap.parse_args(argv)
+    out = Path(args.out)
+    if out.is_dir():
+        print(f"error: --out {args.out}: is a directory; a catalog file is needed",
+              file=sys.stderr)
+        return 2
+    if out.is_file():  # a table of another kind is not replaced; a damaged catalog is
+        try:
+            load(out)
+        except NotACatalog as exc:
+            if "no run_dir column" in str(exc):
+                print(f"error: --out {exc}; choose another path", file=sys.stderr)
+                return 2
+            tracking._warn(f"{exc}; rebuilding it")
     df = build(args.root or DEFAULT_ROOTS, args.out)
     counts = df["status"].value_counts().to_dict() if len(df) else {}
     print(f"catalog: {len(df)} runs {counts} -> {args.out}")
-    return 0
+    bad = df[df["status"] == DAMAGED] if len(df) else df
+    for r in bad.itertuples():
+        print(f"damaged: {r.error}", file=sys.stderr)
+    return 1 if len(bad) else 0
 
 
 if __name__ == "__main__":

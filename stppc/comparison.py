@@ -35,6 +35,7 @@ import pandas as pd
 
 from . import claims as claimsmod
 from . import metrics, tracking
+from .errors import as_typed
 from .layout import DESIGNS
 from .scenario import build_problem, stack
 from .schema import ControllerConfig, StppcConfig
@@ -145,10 +146,19 @@ def plan(cfg: dict) -> list[Run]:
     return runs
 
 
+def problem_of(run: Run):
+    """The validated kernel problem of ``run``; bad input of a run built from the
+    ``baseline`` node names the ``baseline.*`` key the user typed."""
+    if run.name == BASELINE_RUN or run.name.startswith(f"{BASELINE_RUN}["):
+        with as_typed("controller", "baseline"):
+            return build_problem(run.cfg)
+    return build_problem(run.cfg)
+
+
 def simulate(runs: list[Run]) -> list[Run]:
     """Validate every run, then simulate them: one batch of the RK4 kernel when the solver is
     ``rk4``, else one ``solve_ivp`` call per run. Fills ``run.result``."""
-    problems = [build_problem(r.cfg) for r in runs]
+    problems = [problem_of(r) for r in runs]
     sol = runs[0].cfg["solver"]
     if sol["name"] == "rk4":
         results = run_rk4(stack(problems))
@@ -325,7 +335,7 @@ def compare_stage(cfg: dict, out_dir, overrides=None) -> dict:
     reused (``force=true`` recomputes)."""
     return tracking.tracked_run("compare", cfg, out_dir, _compare_into, overrides,
                                 n_runs=len(_all_runs(cfg)),
-                                validate=lambda c: [build_problem(r.cfg) for r in _all_runs(c)])
+                                validate=lambda c: [problem_of(r) for r in _all_runs(c)])
 
 
 def _all_runs(cfg: dict) -> list[Run]:

@@ -79,6 +79,18 @@ def _figure(nrows=1, ncols=1, size=None, **kw):
     return fig, axes
 
 
+#: Largest figure side in pixels a stage renders (a figure grows with the number of
+#: followers, claims or designs; past this it is unreadable and the renderer's memory grows
+#: with its area).
+MAX_SIDE_PX = 16384
+
+
+def pixel_size(fig, dpi: int) -> tuple[int, int]:
+    """(width, height) in pixels of ``fig`` rendered at ``dpi``."""
+    w, h = fig.get_size_inches()
+    return round(w * dpi), round(h * dpi)
+
+
 def render(fig, fmt: str = "png", dpi: int = 200) -> bytes:
     """The figure encoded as ``fmt`` (png, pdf, svg) in memory, with the shared style and
     reproducible metadata (no creation date), so the same figure gives the same bytes."""

@@ -8,10 +8,12 @@ arrays: a config of 100,000 agents is judged in microseconds). :func:`check` ref
 * the output location is not a writable directory (nor creatable in a writable one),
 * the estimated peak memory exceeds :data:`MEMORY_FRACTION` of the memory available now,
 * the estimated parquet output exceeds the free space of the filesystem of the output,
-* a run has more than :data:`MAX_STEPS` RK4 steps.
+* a run has more than :data:`MAX_STEPS` RK4 steps,
+* the estimated wall time (:func:`wall_seconds`) exceeds ``max_hours`` (default
+  :data:`MAX_HOURS`).
 
-The size refusals are overridden by ``force_size=true``; an unwritable location is not (the
-run would fail at its first write anyway).
+The size refusals are overridden by ``force_size=true`` (the time limit also by a larger
+``max_hours``); an unwritable location is not (the run would fail at its first write anyway).
 
 Calibration (this machine: 2 shared cores, 23 GB, numba 0.68, pandas 3.1, pyarrow 26; the
 simulate stage's work: :func:`stppc.simulate.run_rk4` serial, the trajectories table,
@@ -36,6 +38,11 @@ order n = 2, outputs of 14 MB ... 1.4 GB):
   (page faults of a virtual machine); the table plus parquet write cost 1.3 ... 2.1 us per
   row, the whole stage after the integration (also metrics, checksums, fsync) 4.8 us per row
   with the two cores shared.
+* wall time: with the two cores shared by several busy processes, as they usually are here,
+  the same kernel took 600 ... 800 ns per agent-step (N = 3 and 1000, serial and parallel):
+  :data:`SHARED_MACHINE_FACTOR` times the quiet figure. The guard uses that pessimistic
+  figure, so that a request of hours (1,000 agents, ``t_end=5e4``: about 11 h) is refused
+  before it starts rather than found out the next morning.
 """
 
 from __future__ import annotations
@@ -81,6 +88,11 @@ IVP_SECONDS_PER_AGENT_SAMPLE = 5e-6
 #: ... and per agent and step of length ``solver.max_step`` (a rough floor of the solver's
 #: own steps, each a few right-hand side calls through Python).
 IVP_SECONDS_PER_AGENT_STEP = 2.5e-5
+#: The integration on a machine whose cores are shared, over the quiet estimate (measured
+#: 600 ... 800 ns per agent-step against 210 ... 290 ns): the wall-time guard's factor.
+SHARED_MACHINE_FACTOR = 3.0
+#: Default of the ``max_hours`` key: work estimated to take longer is refused (hours).
+MAX_HOURS = 6.0
 #: A single run expected to integrate longer than this shows a progress bar.
 PROGRESS_AFTER_S = 3.0
 
@@ -299,6 +311,22 @@ def describe(est: Estimate) -> str:
             f"integrate + {_human_seconds(est.write_seconds)} to write")
 
 
+def wall_seconds(est: Estimate) -> float:
+    """The wall time of ``est`` on a shared machine: the integration at
+    :data:`SHARED_MACHINE_FACTOR` times the quiet estimate, plus building and writing the
+    tables (seconds)."""
+    return est.seconds * SHARED_MACHINE_FACTOR + est.write_seconds
+
+
+def max_hours(cfg: dict) -> float:
+    """The ``max_hours`` of ``cfg`` (default :data:`MAX_HOURS`); ConfigError ``max_hours``
+    when it is not a positive number (``inf`` turns the time limit off)."""
+    value = cfg.get("max_hours")
+    if isinstance(value, bool):
+        raise ConfigError("max_hours", value, "must be a number of hours")
+    return MAX_HOURS if value is None else _number("max_hours", value, finite=False)
+
+
 def available_memory() -> int:
     """Memory available to a new allocation now, bytes: ``MemAvailable`` of /proc/meminfo
     (physical memory where it is not readable), capped by the cgroup limit less its usage."""
@@ -403,15 +431,17 @@ def check(cfg: dict, out_dir, n_runs: int = 1, force_size: bool | None = None) -
     Raises
     ------
     ConfigError
-        ``out_dir`` when the location is not a writable directory; otherwise, unless forced,
-        the key most responsible (``solver.dt``, ``solver.t_end``, ``solver.sample_dt``,
-        ``solver.max_step``, ``topology.n_agents``) when the memory, disk or step limit is
-        exceeded, the message giving the estimate in human units.
+        ``out_dir`` when the location is not a writable directory, ``max_hours`` when it is
+        not a positive number; otherwise, unless forced, the key most responsible
+        (``solver.dt``, ``solver.t_end``, ``solver.sample_dt``, ``solver.max_step``,
+        ``topology.n_agents``) when the memory, disk, step or time limit is exceeded, the
+        message giving the estimate in human units.
     """
     est = estimate(cfg, n_runs)
     if force_size is None:
         force_size = bool(cfg.get("force_size", False))
     base = _check_location(out_dir) if out_dir is not None else None
+    hours = max_hours(cfg)
     if force_size:
         return est
     # (what is exceeded, the keys that grow it), in the order memory, disk, steps
@@ -432,11 +462,18 @@ def check(cfg: dict, out_dir, n_runs: int = 1, force_size: bool | None = None) -
         step_key = "solver.max_step" if est.solver == "solve_ivp" else "solver.dt"
         msg = f"{est.steps:.3g} steps per run, more than the {MAX_STEPS:.0e} allowed"
         problems.append((msg, ("solver.t_end", step_key)))
+    wall = wall_seconds(est)
+    if wall > hours * 3600:
+        step_key = "solver.max_step" if est.solver == "solve_ivp" else "solver.dt"
+        msg = (f"would take about {_human_seconds(wall)} on this machine with its cores "
+               f"shared, more than max_hours={hours:g}")
+        problems.append((msg, ("topology.n_agents", "solver.t_end", step_key)))
     if not problems:
         return est
     key = _responsible(cfg, problems[0][1])
+    also = " or raise max_hours" if any("max_hours=" in p for p, _ in problems) else ""
     reason = (f"too large for this machine: {'; '.join(p for p, _ in problems)} (estimate: "
-              f"{describe(est)}); reduce {key} or set force_size=true to run anyway")
+              f"{describe(est)}); reduce {key}{also} or set force_size=true to run anyway")
     raise ConfigError(key, _value(cfg, key), reason)
 
 

@@ -74,7 +74,7 @@ from .comparison import (
     design_controller,
     with_keys,
 )
-from .errors import ConfigError
+from .errors import ConfigError, as_typed
 from .plant import torque_demand
 from .scenario import build_problem, stack
 from .schema import ControllerConfig, StppcConfig
@@ -379,7 +379,11 @@ class Point:
     def problem(self, role: str):
         """The validated kernel problem of one run (built once)."""
         if role not in self.problems:
-            self.problems[role] = build_problem(self.config(role))
+            if role.startswith("baseline"):  # built from the baseline node: its keys
+                with as_typed("controller", "baseline"):
+                    self.problems[role] = build_problem(self.config(role))
+            else:
+                self.problems[role] = build_problem(self.config(role))
         return self.problems[role]
 
 

@@ -29,6 +29,12 @@ choose the group, those whose config holds what ``conf/aux/off.yaml`` sets
     per run and the change from the first run; a change beyond ``atol + rtol * |first|`` is
     marked ``!``. Then the config keys that differ. ``--changed``: only the rows that differ
     beyond the tolerance, one column per run (a value marked ``!`` where it differs).
+
+Every run is read through the store's verified-read path (:mod:`stppc.store`): a run whose
+record or files do not verify is listed with status ``damaged`` and the reason (and none of
+its numbers); ``show`` and ``compare`` of such a run, or of a record that cannot be read,
+print one line naming the file and exit 1. A ``--catalog`` file that is damaged or not a
+catalog: one line, exit 2.
 """
 
 from __future__ import annotations
@@ -48,6 +54,8 @@ import pandas as pd
 from . import catalog, io, tracking
 
 EXIT_NOT_FOUND = 2
+#: Exit status of ``show`` and ``compare`` on a run that does not verify.
+EXIT_DAMAGED = 1
 #: Record fields compared next to the headline metrics.
 OUTCOME = ("status", "singularity_time", "singularity_agent")
 #: The headline metrics of a run record (:func:`stppc.tracking.headline_metrics`), in the
@@ -66,6 +74,11 @@ class RunNotFound(LookupError):
     pass
 
 
+class RunUnverified(RuntimeError):
+    """A run asked for by ``show`` or ``compare`` that does not verify (message: the file and
+    why)."""
+
+
 # ------------------------------------------------------------------------------ catalog access
 
 def load_catalog(roots=None, path=None, save: bool = False) -> pd.DataFrame:
@@ -80,6 +93,11 @@ def load_catalog(roots=None, path=None, save: bool = False) -> pd.DataFrame:
         raise RunNotFound("--save with --root needs --catalog PATH (the shared "
                           f"{catalog.CATALOG_PATH} holds the default roots)")
     cache = target if target is not None and Path(target).is_file() else None
+    if path and cache is not None:  # a catalog the user named must be one
+        try:
+            catalog.load(cache)
+        except catalog.NotACatalog as exc:
+            raise RunNotFound(f"--catalog {exc}") from None
     return catalog.build(roots or catalog.DEFAULT_ROOTS, out=target if save else None,
                          cache=cache)
 
@@ -94,9 +112,7 @@ def resolve(df: pd.DataFrame, run: str) -> pd.Series:
         hit = df[df["run_dir"] == key]
         if len(hit):
             return hit.iloc[0]
-        st = (p / tracking.RECORD_NAME).stat()
-        one = pd.DataFrame([catalog.row(io.read_json(p / tracking.RECORD_NAME), p.resolve(), st)])
-        return one.iloc[0]
+        return pd.Series(row_of(p))
     if p.is_dir():
         raise RunNotFound(f"{run} has no {tracking.RECORD_NAME} (not finished, or not a run)")
     hit = df[df["config_hash"].fillna("").str.startswith(run.lower())] if run else df.iloc[:0]
@@ -112,6 +128,30 @@ def resolve(df: pd.DataFrame, run: str) -> pd.Series:
         print(f"note: {len(hit)} runs have config {hashes[0][:12]}; using the latest, "
               f"{_rel(hit.iloc[-1]['run_dir'])}", file=sys.stderr)
     return hit.iloc[-1]
+
+
+def row_of(run_dir) -> dict:
+    """The catalog row of one run directory, read through the store's verified-read path: a
+    run that does not verify gets a ``damaged`` row (:func:`stppc.catalog.damaged_row`); a
+    record that cannot be read at all raises :class:`RunUnverified` naming it."""
+    d = Path(run_dir).resolve()
+    rp = d / tracking.RECORD_NAME
+    try:
+        st = rp.stat()
+        rec = io.read_json(rp)
+    except (OSError, io.CorruptFileError) as exc:
+        raise RunUnverified(f"{rp}: unreadable ({getattr(exc, 'reason', None) or exc})") \
+            from None
+    if not isinstance(rec, dict):
+        kind = "null" if rec is None else f"a JSON {type(rec).__name__}"
+        raise RunUnverified(f"{rp}: not a run record ({kind})")
+    if why := catalog.damage_of(d, rp, rec):
+        return catalog.damaged_row(rec, d, why, st)
+    return catalog.row(rec, d, st)
+
+
+def _damaged(r) -> bool:
+    return r.get("status") == catalog.DAMAGED
 
 
 def _rel(path, start=None) -> str:
@@ -430,6 +470,8 @@ def cmd_list(args, df: pd.DataFrame) -> int:
         df = df.loc[order.sort_values(ascending=not args.sort.startswith("-"), kind="stable",
                                       na_position="last").index]
     cols = {k.label: values_of(df, k) for k in keys}
+    for r in df[df["status"] == catalog.DAMAGED].itertuples():  # listed, marked, not as fact
+        print(f"damaged: {r.error}", file=sys.stderr)
     if args.json or args.csv:
         out = pd.DataFrame({label: v.reset_index(drop=True) for label, v in cols.items()})
         print(out.to_json(orient="records", indent=2) if args.json
@@ -445,8 +487,25 @@ def cmd_list(args, df: pd.DataFrame) -> int:
 
 
 def cmd_show(args, df: pd.DataFrame) -> int:
+    from . import store
+
     r = resolve(df, args.run)
-    rec = io.read_json(Path(r["run_dir"]) / tracking.RECORD_NAME)
+    if _damaged(r):
+        raise RunUnverified(r["error"])
+    rp = Path(r["run_dir"]) / tracking.RECORD_NAME
+    if not rp.is_file():  # every attempt failed: the latest failed attempt's (sealed) record
+        rec = io.read_json(store.attempts(r["run_dir"])[-1])
+        verified = "the record of the latest failed attempt (sealed)"
+    else:
+        rec = io.read_json(rp)
+        if catalog.legacy(rec):
+            verified = "no: written by an older version, without checksums"
+        else:
+            try:  # verified again as it is read (the catalog's digests are reused)
+                rec = store.verified_run(r["run_dir"])
+            except store.RunDamaged as exc:
+                raise RunUnverified(str(exc)) from None
+            verified = f"yes (sealed record, sha256 of {len(rec.get('files') or {})} files)"
     code = rec.get("code") or {}
     job = rec.get("job") or {}
     status = str(rec.get("status"))
@@ -462,6 +521,7 @@ def cmd_show(args, df: pd.DataFrame) -> int:
         ("run", _rel(r["run_dir"])),
         ("stage", rec.get("stage")),
         ("status", status),
+        ("verified", verified),
         ("config hash", rec.get("config_hash")),
         ("code", (f"{code.get('git_commit')}{' (dirty)' if code.get('git_dirty') else ''}, "
                   f"stppc {code.get('package_version')}, fingerprint {code.get('fingerprint')}")),
@@ -541,6 +601,8 @@ def cmd_compare(args, df: pd.DataFrame) -> int:
     rows = [resolve(df, run) for run in args.runs]
     if len(rows) < 2:
         raise RunNotFound("compare needs at least two runs")
+    if bad := [r for r in rows if _damaged(r)]:  # no number of theirs is compared as fact
+        raise RunUnverified("; ".join(str(r["error"]) for r in bad))
     cols = set().union(*(set(r.index) for r in rows))
     if args.metric:
         wanted = [m for spec in args.metric for m in spec.split(",") if m]
@@ -703,6 +765,9 @@ def main(argv=None) -> int:
     except RunNotFound as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_NOT_FOUND
+    except RunUnverified as exc:
+        print(f"error: does not verify: {exc}", file=sys.stderr)
+        return EXIT_DAMAGED
 
 
 if __name__ == "__main__":

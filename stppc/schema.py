@@ -163,8 +163,10 @@ class StppcConfig:
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     out_dir: Optional[str] = None  # noqa: UP045 (OmegaConf reads typing.Optional, not X | None)
     force: bool = False
-    #: run even when the preflight estimate (memory, disk, steps) exceeds the machine
+    #: run even when the preflight estimate (memory, disk, steps, time) exceeds the machine
     force_size: bool = False
+    #: refuse work estimated to take longer than this many hours (stppc.preflight)
+    max_hours: float = 6.0
 
 
 @dataclass
@@ -185,9 +187,11 @@ class ReportConfig:
 
     results: str = "results/paper"
     figures: str = "reports/build/figures"
-    notebook: str = "reports/report.py"
-    reconstruction: str = "reports/reconstruction.md"
-    bench: str = "results/bench.parquet"
+    # the repository's files wherever the command is started (resolver registered by
+    # pipelines.common: the repository root)
+    notebook: str = "${stppc_root:}/reports/report.py"
+    reconstruction: str = "${stppc_root:}/reports/reconstruction.md"
+    bench: str = "${stppc_root:}/results/bench.parquet"
     out: str = "reports/build/report.html"
     timeout: int = 600
     force: bool = False

@@ -84,7 +84,8 @@ def run_rk4(problem: Problem, parallel: bool = True, progress: bool | None = Non
         (:func:`stppc.preflight.from_counts`) exceeds :data:`stppc.preflight.PROGRESS_AFTER_S`.
     chunk_steps : int or None
         Steps per kernel call. None: one call, or chunks of about :data:`CHUNK_SECONDS` when
-        a bar is shown. The results are bit-identical for every chunking.
+        a bar is shown, or of about :data:`STOP_CHUNK_SECONDS` for a longer run without one
+        (a signal is handled between two calls). The results are bit-identical for every chunking.
 
     Returns
     -------
@@ -103,8 +104,11 @@ def run_rk4(problem: Problem, parallel: bool = True, progress: bool | None = Non
     auto = B == 1 and wall > preflight.PROGRESS_AFTER_S
     show = progress_bars.enabled() and (auto if progress is None else bool(progress))
     if chunk_steps is None:
-        chunk_steps = (max(1, math.ceil(CHUNK_SECONDS * n_steps / max(wall, 1e-9))) if show
-                       else n_steps + 1)
+        # a signal (Ctrl-C) is handled between two kernel calls: a long run without a bar
+        # is cut into calls of about STOP_CHUNK_SECONDS (bit-identical for any chunking)
+        per_call = CHUNK_SECONDS if show else STOP_CHUNK_SECONDS
+        chunk_steps = (max(1, math.ceil(per_call * n_steps / max(wall, 1e-9)))
+                       if show or wall > STOP_CHUNK_SECONDS else n_steps + 1)
     _integrate(problem, n_steps, stride, max(1, int(chunk_steps)), parallel, show, out, status)
     return [_status(status[b], problem.order, stride, problem.dt, out[b]) for b in range(B)]
 
@@ -112,6 +116,9 @@ def run_rk4(problem: Problem, parallel: bool = True, progress: bool | None = Non
 #: Target seconds per kernel call when a progress bar is shown (a few updates a second;
 #: each call costs a thread launch and a state copy, nothing measurable at this length).
 CHUNK_SECONDS = 0.25
+#: Longest kernel call (estimated seconds) of a run without a bar, so that an interruption
+#: stops it within about this time.
+STOP_CHUNK_SECONDS = 1.0
 
 
 def _integrate(problem: Problem, n_steps: int, stride: int, chunk: int, parallel: bool,

@@ -15,6 +15,16 @@ directory beside it, ``.<name>.stppc/`` (:func:`sidecar`):
     directory found by a new holder is a dead writer's and is removed (:func:`recover`).
 ``attempts/<time>-<host>-<pid>/run.json``
     The record of a failed attempt (:func:`record_attempt`): a failure never touches the run.
+``moved-aside/<time>/``
+    What the store keeps instead of deleting (:func:`set_aside`): files a user dropped into a
+    run (moved before a commit replaces it) and a finished sweep of another identity.
+``sweep.json``
+    For a sweep directory: the sweep it holds (``pipelines.common.claim_sweep_dir``).
+
+A location is bound to its stage (:func:`check_target`): a run of another stage there is
+refused, as is any location inside a ``.git`` directory or too long for the file system.
+A run that is only reused still cleans dead writers' leftovers (:func:`tidy`), never
+waiting for the lock and never touching a live writer's staging.
 
 Commit (:meth:`Staging.commit`): every file is written and fsynced inside the staging
 directory, the record is written last with the size and sha256 of every file (the manifest)
@@ -130,33 +140,104 @@ def _is_ours(entry: Path) -> bool:
     return entry.name.startswith(".") and entry.name.endswith(".tmp")
 
 
-def check_target(out_dir, key: str = "out_dir", container: bool = False) -> Path:
+#: Longest path (bytes) and path component a run location may have: the file system's limits
+#: less what the store adds (the sidecar's ``.`` and ``.stppc``, a staging directory and a
+#: file name inside it).
+PATH_MAX, NAME_MAX = 4096, 255
+_PATH_RESERVE = 160
+
+
+def _path_problem(target: Path) -> str | None:
+    """Why ``target`` is too long to hold a run (its path or one of its names), or None."""
+    raw = os.fsencode(str(target))
+    if len(raw) + _PATH_RESERVE >= PATH_MAX:
+        return (f"is {len(raw)} bytes long; a run location must be shorter than "
+                f"{PATH_MAX - _PATH_RESERVE} bytes")
+    for part in target.parts:
+        n = len(os.fsencode(part))
+        if n + len(SIDECAR_SUFFIX) + 1 > NAME_MAX:
+            shown = part[:24] + "..."
+            return (f"has a name of {n} bytes ({shown}); each name in a run location must "
+                    f"be at most {NAME_MAX - len(SIDECAR_SUFFIX) - 1} bytes")
+    return None
+
+
+def _in_git(target: Path) -> Path | None:
+    """The ``.git`` directory ``target`` lies in (as given or once symlinks are resolved)."""
+    for p in (target, target.resolve()):
+        for q in [p, *p.parents]:
+            if q.name == ".git":
+                return q
+    return None
+
+
+def record_stage(record_path: Path) -> str | None:
+    """The stage named by the record at ``record_path``, or None when it is absent or does
+    not parse (a damaged record proves nothing and is recomputed)."""
+    try:
+        rec = json.loads(record_path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rec.get("stage") if isinstance(rec, dict) else None
+
+
+def check_target(out_dir, key: str = "out_dir", container: bool = False,
+                 stage: str | None = None) -> Path:
     """The run directory ``out_dir`` as an absolute path, checked before any compute.
 
     Raises :class:`~stppc.errors.ConfigError` naming ``key`` when it is unset or empty, is a
-    file or lies under a file, lies inside another (immutable) run, holds files that are not
-    a stppc run (they would be replaced; a ``container``, a sweep directory, holds its jobs),
-    or cannot be written. Writes nothing."""
+    file or lies under a file, is too long for the file system, lies inside a ``.git``
+    directory or inside another (immutable) run, holds a run of another stage than
+    ``stage`` (it would be replaced by a run of a different kind), holds files that are
+    not a stppc run (they would be replaced; a ``container``, a sweep directory, holds its
+    jobs), or cannot be written. Writes nothing."""
     from .errors import ConfigError
 
     if out_dir is None or (isinstance(out_dir, str) and not out_dir.strip()):
         raise ConfigError(key, out_dir, "must name a directory for the run's output")
-    target = Path(str(out_dir)).expanduser().absolute()
+    try:
+        target = Path(str(out_dir)).expanduser().absolute()
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise ConfigError(key, str(out_dir), f"is not a usable path ({exc})") from None
+    if problem := _path_problem(target):
+        raise ConfigError(key, _short(out_dir), problem)
+    try:
+        return _checked(target, str(out_dir), key, container, stage)
+    except OSError as exc:  # e.g. a name the file system refuses
+        raise ConfigError(key, _short(out_dir), f"cannot be used ({exc.strerror or exc})") \
+            from None
+
+
+def _short(value) -> str:
+    text = str(value)
+    return text if len(text) <= 120 else f"{text[:60]}...{text[-40:]} ({len(text)} chars)"
+
+
+def _checked(target: Path, given: str, key: str, container: bool, stage: str | None) -> Path:
+    from .errors import ConfigError
+
     if target.is_symlink():  # commit where the data lives, not over the link
         target = target.resolve()
+    if (git := _in_git(target)) is not None:
+        raise ConfigError(key, given, f"lies inside the git directory {git}; choose a "
+                          "directory outside it")
     for p in [target, *target.parents]:
         if p.exists() and not p.is_dir():
             what = "is a file" if p == target else f"lies under the file {p}"
-            raise ConfigError(key, str(out_dir), f"{what}; a run directory is needed")
+            raise ConfigError(key, given, f"{what}; a run directory is needed")
         if p != target and p.is_dir() and (p / RECORD_NAME).is_file() \
                 and not _container(p / RECORD_NAME):
-            raise ConfigError(key, str(out_dir), f"lies inside the run directory {p}, which "
+            raise ConfigError(key, given, f"lies inside the run directory {p}, which "
                               "is immutable; choose a directory outside it")
     if target.is_dir():
+        held = record_stage(target / RECORD_NAME)
+        if stage is not None and held is not None and held != stage:
+            raise ConfigError(key, given, f"holds a run of the {held} stage; a {stage} run "
+                              f"would replace it: choose another directory")
         foreign = sorted(e.name for e in target.iterdir() if not _is_ours(e))
         if foreign and not container and not (target / RECORD_NAME).is_file():
             shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-            raise ConfigError(key, str(out_dir), f"holds files that are not a stppc run "
+            raise ConfigError(key, given, f"holds files that are not a stppc run "
                               f"({shown}); they would be replaced: choose a new or empty "
                               "directory")
     # writable: the target itself when it exists (a commit renames it), and the nearest
@@ -165,7 +246,7 @@ def check_target(out_dir, key: str = "out_dir", container: bool = False) -> Path
     for p in ([target] if target.is_dir() else []) + [sidecar(target) if sidecar(
             target).is_dir() else base]:
         if not os.access(p, os.W_OK | os.X_OK):
-            raise ConfigError(key, str(out_dir), f"cannot be written ({p} is not writable)")
+            raise ConfigError(key, given, f"cannot be written ({p} is not writable)")
     return target
 
 
@@ -228,20 +309,24 @@ def lock(target, config_hash: str, stage: str, name: str = LOCK_NAME, wait_s: fl
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     me = Holder(os.getpid(), host_name(), config_hash, stage,
                 datetime.now(UTC).isoformat(timespec="seconds"))
-    try:
+    held = False  # the holder line is ours to clear only once we hold the lock: a writer
+    try:          # refused, or interrupted while it waits, leaves the holder's line intact
         if _flocked(fd, me, target, wait_s):
+            held = True
             _write_holder(fd, me)
             os.fsync(fd)
             yield me
         else:  # a file system without locks: an exclusively created file instead
             with _exclusive_file(path.with_suffix(".held"), me, target, wait_s):
+                held = True
                 _write_holder(fd, me)
                 yield me
     finally:
-        try:
-            _write_holder(fd, None)
-        except OSError:
-            pass
+        if held:
+            try:
+                _write_holder(fd, None)
+            except OSError:
+                pass
         os.close(fd)  # releases the flock
 
 
@@ -311,7 +396,15 @@ def _exclusive_file(path: Path, me: Holder, target, wait_s: float | None):
 
 
 def process_alive(pid: int) -> bool:
-    """Whether process ``pid`` of this host still runs (one owned by another user counts)."""
+    """Whether process ``pid`` of this host still runs (one owned by another user counts; a
+    zombie, ended but not yet reaped by its parent, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rpartition(")")[2].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+    except OSError:
+        pass  # no /proc here: ask the kernel
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -379,11 +472,92 @@ def recover(target) -> list[str]:
     return done
 
 
+MOVED_ASIDE = "moved-aside"
+
+
+def set_aside(target, entries, root=None) -> Path | None:
+    """Move ``entries`` (paths) into ``<sidecar of root or target>/moved-aside/<time>/``,
+    keeping their names: what the store did not write, or a finished sweep of another
+    identity, is kept there, never deleted. Returns the folder (None when nothing moved)."""
+    entries = [Path(e) for e in entries if os.path.lexists(e)]
+    if not entries:
+        return None
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+    dest = sidecar(root if root is not None else target) / MOVED_ASIDE / stamp
+    dest.mkdir(parents=True, exist_ok=True)
+    for e in entries:
+        os.rename(e, dest / e.name)
+    _fsync_dir(Path(target).absolute())
+    return dest
+
+
+def strays(target) -> list[Path]:
+    """Entries of the run ``target`` its record does not list (a user's file dropped into
+    it): empty when the record does not parse (a damaged record lists nothing to trust; the
+    store's own files are replaced) or when the run is a container (its jobs are its own)."""
+    target = Path(target)
+    try:
+        rec = json.loads((target / RECORD_NAME).read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(rec, dict) or "children" in rec or not isinstance(rec.get("files"), dict):
+        return []
+    listed = set(rec["files"]) | {RECORD_NAME}
+    return sorted(e for e in target.iterdir() if e.name not in listed and not _is_ours(e))
+
+
+def set_aside_strays(target) -> str | None:
+    """Under the lock, before a commit replaces the run ``target``: move the files its
+    record does not list into the sidecar (:func:`set_aside`); one line saying where, or
+    None."""
+    found = strays(target)
+    dest = set_aside(target, found)
+    if dest is None:
+        return None
+    return (f"{target} held files its record does not list ({', '.join(p.name for p in found)}); "
+            f"moved them to {dest}")
+
+
+def leftovers(target) -> list[Path]:
+    """Staging directories and ``old-*`` runs in the sidecar of ``target``."""
+    side = sidecar(target)
+    if not side.is_dir():
+        return []
+    return [p for p in side.iterdir() if p.name.startswith((STAGING_PREFIX, OLD_PREFIX))]
+
+
+def tidy(target) -> list[str]:
+    """Clean what dead writers left beside ``target`` (:func:`recover`) without waiting: only
+    when its lock is free at this instant (a live writer holds it for its whole stage, so its
+    staging survives), else nothing. For a run that is only reused. Returns what was done."""
+    if not leftovers(target):
+        return []
+    path = sidecar(target) / LOCK_NAME
+    try:  # the sidecar exists (it holds the leftovers); its lock file may not
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        return []
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # held (a live writer), or no flock here: leave it to the next writer
+            return []
+        try:
+            if not Path(target).exists():  # a cut commit: the next writer restores it
+                return []
+            return recover(target)
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
 # --------------------------------------------------------------------------- manifests
 
 def file_sha256(path) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+    """sha256 of a file's bytes (hashed once per process while the file is unchanged:
+    :func:`cached_sha256`)."""
+    return cached_sha256(path)
 
 
 def manifest(run_dir, names) -> dict:
@@ -624,3 +798,119 @@ def attempts(target) -> list[Path]:
     """Records of failed attempts at ``target``, oldest first."""
     d = sidecar(target) / ATTEMPTS
     return sorted(d.glob(f"*/{RECORD_NAME}")) if d.is_dir() else []
+
+
+# --------------------------------------------------------------------------- verified reads
+#
+# The one way a reader (the figures and report stages, the report notebook, the run tools and
+# the catalog) gets at another stage's output: the run must verify (:func:`verify`) and a
+# table must be listed in its record, or :class:`RunDamaged` says which file and why. The
+# digests of files already hashed in this process are kept by identity and stat
+# (:func:`cached_sha256`), so a driver that verifies a run for reuse and then reads it hashes
+# each file once.
+
+#: (path, device, inode, size, mtime_ns, ctime_ns) -> sha256 of the files hashed so far. A
+#: rewritten or replaced file has another inode or ctime (which a user cannot set back).
+_DIGESTS: dict[tuple, str] = {}
+
+
+def _stat_key(path: Path, st: os.stat_result) -> tuple:
+    return (str(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def cached_sha256(path) -> str:
+    """sha256 of the file ``path``, hashed at most once per process while its inode, size,
+    mtime and ctime are unchanged."""
+    p = Path(path).absolute()
+    with open(p, "rb") as fh:
+        key = _stat_key(p, os.fstat(fh.fileno()))
+        if key not in _DIGESTS:
+            _DIGESTS[key] = hashlib.file_digest(fh, "sha256").hexdigest()
+    return _DIGESTS[key]
+
+
+def forget_digests() -> None:
+    """Drop the digests kept by :func:`cached_sha256` (tests)."""
+    _DIGESTS.clear()
+
+
+def damage_text(problems: list[str]) -> str:
+    """One line for the problems :func:`verify` found: the first, and how many more."""
+    more = len(problems) - 1
+    return problems[0] + (f" (and {more} more problem{'s' * (more > 1)})" if more else "")
+
+
+def run_state(run_dir, record_name: str = RECORD_NAME) -> tuple[str, dict | None, str]:
+    """(state, record, why) of the run in ``run_dir`` for a reader: ``"absent"`` (no record
+    and nothing else there: the stage was not run), ``"ok"`` (it verifies; the record),
+    ``"legacy"`` (a record of an older version, without seal or manifest, or files without any
+    record: nothing to check them against; the record or ``{}``, and why) or ``"damaged"``
+    (why, naming the file: :func:`verify`). Readers that must show only verified data treat
+    ``"legacy"`` as unusable; the report shows it under a note saying it is unverified."""
+    from . import io
+
+    run_dir = Path(run_dir)
+    rp = run_dir / record_name
+    if not rp.is_file():
+        present = run_dir.is_dir() and any(not _is_ours(e) for e in run_dir.iterdir())
+        if not present:
+            return "absent", None, f"{run_dir}: not run"
+        return "legacy", {}, f"{rp}: missing (files without a run record: nothing to verify)"
+    problems = verify(run_dir, record_name=record_name)
+    if problems:
+        try:
+            rec = io.read_json(rp)
+        except (OSError, io.CorruptFileError):
+            rec = None
+        if isinstance(rec, dict) and "record_sha256" not in rec:
+            return "legacy", rec, damage_text(problems)
+        return "damaged", None, damage_text(problems)
+    try:
+        return "ok", io.read_json(rp), ""
+    except (OSError, io.CorruptFileError) as exc:  # replaced since it was verified
+        return "damaged", None, f"{rp}: unreadable ({exc})"
+
+
+def verified_run(run_dir, record_name: str = RECORD_NAME) -> dict:
+    """The record of the run in ``run_dir`` when it verifies (:func:`verify`); else raises
+    :class:`RunDamaged` with ``"<file>: <why>"`` (an absent run too: ``run.json: missing``)."""
+    state, rec, why = run_state(run_dir, record_name)
+    if state == "legacy":
+        raise RunDamaged(why)
+    if state == "absent":
+        raise RunDamaged(f"{Path(run_dir) / record_name}: missing (the stage was not run)")
+    if state != "ok":
+        raise RunDamaged(why)
+    return rec
+
+
+def read_table(run_dir, name: str, record: dict | None = None):
+    """The parquet table ``name`` of the run in ``run_dir``, read only when the run verifies
+    (:func:`verified_run`, or its already ``record``) and the record lists the file; the bytes
+    read are the bytes checked against the record's sha256. Raises :class:`RunDamaged`
+    naming the file otherwise, :class:`FileNotFoundError` when the run does not list it (a
+    table that stage did not write)."""
+    import io as _io
+
+    import pyarrow.parquet as pq
+
+    run_dir = Path(run_dir)
+    rec = verified_run(run_dir) if record is None else record
+    path = (run_dir / name).absolute()
+    want = (rec.get("files") or {}).get(name)
+    if want is None:
+        raise FileNotFoundError(f"{path}: not a table of this run (its record does not list it)")
+    try:
+        with open(path, "rb") as fh:
+            key = _stat_key(path, os.fstat(fh.fileno()))
+            data = fh.read()
+    except OSError as exc:
+        raise RunDamaged(f"{path}: unreadable ({exc.strerror or exc})") from None
+    digest = _DIGESTS.get(key) or hashlib.sha256(data).hexdigest()  # once per process
+    if digest != want.get("sha256"):
+        raise RunDamaged(f"{path}: content differs from the record (sha256)")
+    _DIGESTS[key] = digest
+    try:
+        return pq.read_table(_io.BytesIO(data)).to_pandas()
+    except Exception as exc:  # noqa: BLE001 - any parse failure of checked bytes is damage
+        raise RunDamaged(f"{path}: not a readable parquet table ({exc})") from None

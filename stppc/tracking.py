@@ -6,6 +6,10 @@ gets a record with status ``failed`` and the error (see :func:`failure_recorded`
 reused. The record also carries the launching job (:func:`job_context`), the thread and
 compile-cache settings of the process (:func:`thread_env`) and, for simulate runs, a few
 headline metrics computed from the trajectories (:func:`headline_metrics`).
+
+A run is bound to its stage (reuse checks the record's ``stage``: two stages' configs may
+hash alike) and, for a stage of ``make reproduce``, to its result set (:func:`result_set`;
+a stage run alone into it with other overrides is refused, :func:`set_conflict`).
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from importlib import metadata
 from pathlib import Path
 
 #: Config keys that say where output goes, not what is computed.
-NON_SEMANTIC_KEYS = ("out_dir", "force", "force_size", "hydra", "results_root", "progress")
+NON_SEMANTIC_KEYS = ("out_dir", "force", "force_size", "max_hours", "hydra", "results_root",
+                     "progress")
 KEY_PACKAGES = ("numpy", "scipy", "numba", "pandas", "pyarrow", "hydra-core", "omegaconf",
                 "matplotlib")
 RECORD_NAME = "run.json"
@@ -42,6 +47,7 @@ PARTIAL_GLOB = ".*.tmp"
 FOREIGN_PARTIAL_AGE_S = 24 * 3600
 
 _JOB = contextvars.ContextVar("stppc_job", default=None)
+_SET = contextvars.ContextVar("stppc_result_set", default=None)
 
 
 def canonical_config(cfg: dict) -> dict:
@@ -154,6 +160,69 @@ def current_job() -> dict | None:
     return _JOB.get()
 
 
+@contextmanager
+def result_set(info: dict | None):
+    """Mark every run record assembled inside the block as a stage of a result set
+    (``make reproduce``): ``info`` is the set's identity, ``{"results": root, "overrides":
+    the user's overrides of the stage, "driver_defaults": the driver's own overrides}``.
+    Inside the block the driver has already applied the named-set rule
+    (:func:`overrides_conflict`), so the stages do not apply it again."""
+    token = _SET.set(dict(info) if info else None)
+    try:
+        yield
+    finally:
+        _SET.reset(token)
+
+
+def current_set() -> dict | None:
+    """The result set of the innermost :func:`result_set`, or None."""
+    return _SET.get()
+
+
+def override_key(override: str) -> str:
+    """The config key of a Hydra override (``+a.b=1`` -> ``a.b``)."""
+    return override.partition("=")[0].strip().lstrip("+~")
+
+
+def semantic_overrides(items, driver_defaults=()) -> list[str]:
+    """The overrides among ``items`` that change what a stage computes: without output and
+    control keys (:data:`NON_SEMANTIC_KEYS`) and without the driver's own defaults of the
+    stage."""
+    return [o.strip() for o in items or () if override_key(o) not in NON_SEMANTIC_KEYS
+            and o.strip() not in driver_defaults]
+
+
+def overrides_conflict(old: dict, new: dict) -> bool:
+    """The named-set rule: replacing the runs whose recorded user overrides are ``old``
+    (``{stage: [override, ...]}``) with runs of the overrides ``new`` (same stages) needs
+    the user's say-so when any old run carries overrides and they are not the new ones. A
+    set built without overrides (the paper scenario) may be rebuilt."""
+    return any(old.values()) and not all(sorted(old[s]) == sorted(new.get(s, [])) for s in old)
+
+
+def set_conflict(target, stage: str, overrides, cfg: dict) -> str | None:
+    """Why a stage run outside ``make reproduce`` into ``target`` would replace a run of a
+    result set built with other overrides (:func:`overrides_conflict`), as the reason of one
+    line about ``out_dir``; None
+    when it would not, when ``force`` is set, or inside :func:`result_set` (the driver
+    checked the whole set)."""
+    if cfg.get("force") or current_set() is not None:
+        return None
+    rec = read_record_quietly(target)
+    if rec is None or not isinstance(rec.get("result_set"), dict):
+        return None
+    rs = rec["result_set"]
+    defaults = tuple(rs.get("driver_defaults") or ())
+    was = semantic_overrides(rec.get("overrides"), defaults)
+    now = semantic_overrides(overrides, defaults)
+    if not overrides_conflict({stage: was}, {stage: now}):
+        return None
+    this = f"this run (overrides {' '.join(now)})" if now else "this run (no overrides)"
+    return (f"is the {stage} stage of the result set {rs.get('results')}, built with "
+            f"overrides {' '.join(was)}; {this} would replace it. To keep it, choose another "
+            "out_dir; to replace it, add force=true")
+
+
 def thread_env() -> dict:
     """The thread-count and compile-cache environment of this process, and the number of
     threads numba was configured with (None when numba is not loaded)."""
@@ -180,6 +249,8 @@ def run_record(cfg: dict, stage: str, status: str, timer: Timer, overrides=None,
         "env": thread_env(),
         **timer.stop(),
     }
+    if current_set() is not None:
+        rec["result_set"] = current_set()
     if extra:
         rec.update(extra)
     return rec
@@ -218,13 +289,26 @@ def load_record(out_dir) -> dict | None:
     return rec
 
 
+def read_record_quietly(out_dir) -> dict | None:
+    """The run record in ``out_dir`` as a dict, or None (absent, unreadable, not a dict),
+    without a warning: for checks that only ask what a record says."""
+    path = Path(out_dir) / RECORD_NAME
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) else None
+
+
 def _warn(msg: str) -> None:
     print(f"warning: {msg}", file=sys.stderr)
 
 
-def reusable(out_dir, cfg: dict, force: bool = False, quiet: bool = False) -> dict | None:
-    """The finished record in ``out_dir`` if it was computed from the same config (hash) and
-    the same code (fingerprint) and the run verifies (:func:`stppc.store.verify`: every file
+def reusable(out_dir, cfg: dict, force: bool = False, quiet: bool = False,
+             stage: str | None = None) -> dict | None:
+    """The finished record in ``out_dir`` if it was computed by the same ``stage`` (when
+    given: two stages' configs may hash alike, their outputs differ), from the same config
+    (hash) and the same code (fingerprint) and the run verifies (:func:`stppc.store.verify`: every file
     byte for byte as its record lists it, the parquet files carrying the record's config
     hash, the record sealed, nothing unlisted); else None. A run of this config that does
     not verify is reported file by file on stderr (unless ``quiet``): it will be recomputed."""
@@ -234,6 +318,8 @@ def reusable(out_dir, cfg: dict, force: bool = False, quiet: bool = False) -> di
         return None
     rec = load_record(out_dir)
     if rec is None or rec.get("status") not in TERMINAL_STATUSES:
+        return None
+    if stage is not None and rec.get("stage") != stage:
         return None
     if rec.get("config_hash") != config_hash(cfg):
         return None
@@ -248,10 +334,10 @@ def reusable(out_dir, cfg: dict, force: bool = False, quiet: bool = False) -> di
     return rec
 
 
-def reused_record(out_dir, cfg: dict) -> dict | None:
+def reused_record(out_dir, cfg: dict, stage: str | None = None) -> dict | None:
     """The finished record of ``out_dir`` marked ``reused`` when :func:`reusable` (honouring
     the config's ``force``), else None."""
-    rec = reusable(out_dir, cfg, force=bool(cfg.get("force")))
+    rec = reusable(out_dir, cfg, force=bool(cfg.get("force")), stage=stage)
     if rec is not None:
         rec["reused"] = True
     return rec
@@ -331,10 +417,12 @@ def tracked_run(stage: str, cfg: dict, out_dir, produce, overrides=None, n_runs:
     from . import store
     from .errors import ConfigError
 
-    target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir)
-    cached = _reused_unlocked(target, cfg)
+    target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
+                                stage=stage)
+    cached = reuse(target, cfg, stage)
     if cached is not None:
         return cached
+    _refuse_set_replacement(target, stage, overrides, cfg, out_dir)
     _preflight(cfg, target, n_runs)
     if validate is not None:
         validate(cfg)
@@ -342,14 +430,17 @@ def tracked_run(stage: str, cfg: dict, out_dir, produce, overrides=None, n_runs:
     with store.lock(target, h, stage, wait_s=wait_s):
         for line in store.recover(target):
             _warn(line)
-        cached = reused_record(target, cfg)
+        cached = reused_record(target, cfg, stage)
         if cached is not None:
             return cached
         timer = Timer()
         staging = store.Staging(target, h)
         try:
             status, extra = produce(cfg, staging)
-            rec = staging.commit(run_record(cfg, stage, status, timer, overrides, extra))
+            record = run_record(cfg, stage, status, timer, overrides, extra)
+            if moved := store.set_aside_strays(target):
+                _note(moved)
+            rec = staging.commit(record)
         except ConfigError:
             staging.discard()
             raise
@@ -372,17 +463,18 @@ def tracked_container(stage: str, cfg: dict, out_dir, produce, overrides=None) -
     from . import store
     from .errors import ConfigError
 
-    target = store.check_target(out_dir, container=True)
-    cached = _reused_unlocked(target, cfg)
+    target = store.check_target(out_dir, container=True, stage=stage)
+    cached = reuse(target, cfg, stage)
     if cached is not None:
         return cached
+    _refuse_set_replacement(target, stage, overrides, cfg, out_dir)
     _preflight(cfg, target, 1)
     h = config_hash(cfg)
     with store.lock(target, h, stage):
         for line in store.recover(target):
             _warn(line)
         remove_partial(target)
-        cached = reused_record(target, cfg)
+        cached = reused_record(target, cfg, stage)
         if cached is not None:
             return cached
         timer = Timer()
@@ -400,14 +492,36 @@ def tracked_container(stage: str, cfg: dict, out_dir, produce, overrides=None) -
     return {**rec, "reused": False}
 
 
-def _reused_unlocked(target, cfg: dict) -> dict | None:
-    """A verified finished run, read without the lock: a committed run is immutable and
-    replaced in one step, so what verifies is one complete run. Quiet: a damaged run is
-    reported once, under the lock, where it is recomputed."""
-    rec = reusable(target, cfg, force=bool(cfg.get("force")), quiet=True)
+def reuse(target, cfg: dict, stage: str | None = None) -> dict | None:
+    """A verified finished run of ``stage`` and ``cfg``, read without the lock (a committed
+    run is immutable and replaced in one step, so what verifies is one complete run), marked
+    ``reused``; what dead writers left beside it is cleaned when its lock is free at this
+    instant (:func:`stppc.store.tidy`: never waiting, never touching a live writer's
+    staging). Quiet: a damaged run is reported once, under the lock, where it is
+    recomputed."""
+    from . import store
+
+    rec = reusable(target, cfg, force=bool(cfg.get("force")), quiet=True, stage=stage)
     if rec is not None:
         rec["reused"] = True
+        for line in store.tidy(target):
+            _note(line)
     return rec
+
+
+
+def _refuse_set_replacement(target, stage: str, overrides, cfg: dict, given=None) -> None:
+    """Bad input: the named-set rule (:func:`set_conflict`) would be broken (the line
+    names ``out_dir`` as the user gave it)."""
+    from .errors import ConfigError
+
+    if why := set_conflict(target, stage, overrides, cfg):
+        shown = cfg.get("out_dir") if given is None else given
+        raise ConfigError("out_dir", str(shown if shown is not None else target), why)
+
+
+def _note(msg: str) -> None:
+    print(f"note: {msg}", file=sys.stderr)
 
 
 def _preflight(cfg: dict, target, n_runs: int) -> None:

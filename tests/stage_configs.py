@@ -30,3 +30,18 @@ def run_module(module: str, *args, timeout=600) -> subprocess.CompletedProcess:
     env = {**os.environ, "NUMBA_CACHE_DIR": str(ROOT / ".numba_cache")}
     return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, check=False,
                           capture_output=True, text=True, env=env, timeout=timeout)
+
+
+def commit_run(target, record: dict, tables=None) -> dict:
+    """Commit the run ``target`` the way a stage does (:class:`stppc.store.Staging`): the
+    parquet ``tables`` (name -> DataFrame) carry the config hash of ``record["config"]``
+    (when it has one) and the record is written last with its manifest and seal, so that the
+    readers verify it. Returns the sealed record."""
+    from stppc import store, tracking
+
+    cfg = record.get("config")
+    h = tracking.config_hash(cfg) if cfg is not None else None
+    staging = store.Staging(target, h)
+    for name, df in (tables or {}).items():
+        staging.write_parquet(df, name)
+    return staging.commit({**record, **({"config_hash": h} if h else {})})

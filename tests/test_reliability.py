@@ -56,8 +56,11 @@ def _digest(path):
 
 
 def _final_parquets(root):
-    """Every parquet file under ``root`` at its final name (not a temporary file)."""
-    return [p for p in Path(root).rglob("*.parquet") if p.is_file()]
+    """Every parquet file under ``root`` at its final name: not a temporary file, and not in
+    a run's sidecar (a staging directory there vanishes when it is committed, so a file
+    listed in it may be gone when it is read)."""
+    return [p for p in Path(root).rglob("*.parquet") if p.is_file()
+            and not any(part.endswith(".stppc") for part in p.relative_to(root).parts)]
 
 
 def _assert_all_intact(root):

@@ -14,6 +14,7 @@ from pipelines import reproduce
 from pipelines.common import plain
 from pipelines.report import report_stage
 from stppc import bench, io, store
+from tests.stage_configs import commit_run
 
 
 class Page(HTMLParser):
@@ -146,8 +147,8 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
 def _report_of(tmp_path, sim_config) -> str:
     """The report of a result set holding only a simulate run record with ``sim_config``."""
     res, out = tmp_path / "results", tmp_path / "build" / "report.html"
-    io.write_json({"stage": "simulate", "status": "ok", "config": sim_config,
-                   "overrides": []}, res / "simulate/run.json")
+    commit_run(res / "simulate", {"stage": "simulate", "status": "ok", "config": sim_config,
+                                  "overrides": []})
     from hydra import compose
 
     with reproduce.hydra_session():
@@ -239,8 +240,10 @@ def test_designs_section_leaderboard_and_golden_scenarios(tmp_path):
 
     res, out = tmp_path / "results", tmp_path / "build" / "report.html"
     designs, rdesigns = _designs_tables()
-    io.write_parquet(designs, res / "compare/designs.parquet")
-    io.write_parquet(rdesigns, res / "robustness/robustness_designs.parquet")
+    commit_run(res / "compare", {"stage": "compare", "status": "ok"},
+               {"designs.parquet": designs})
+    commit_run(res / "robustness", {"stage": "robustness", "status": "ok"},
+               {"robustness_designs.parquet": rdesigns})
     golden = tmp_path / "golden"
     io.write_json({"about": "Golden metrics of the paper scenario; rewritten by make golden",
                    "metrics": [{"run": "stppc", "metric": "m"}, {"run": "baseline",
@@ -257,8 +260,8 @@ def test_designs_section_leaderboard_and_golden_scenarios(tmp_path):
         cfg = plain(compose("report", overrides=[
             f"results={res}", f"figures={tmp_path / 'figures'}", f"out={out}",
             f"bench={tmp_path / 'bench.parquet'}"]))
-    io.write_json({"stage": "simulate", "status": "ok", "config": sim, "overrides": []},
-                  res / "simulate/run.json")
+    commit_run(res / "simulate", {"stage": "simulate", "status": "ok", "config": sim,
+                                  "overrides": []})
     report_stage({**cfg, "golden": str(golden / "paper_metrics.json")})
     page = out.read_text()
     sec = page[page.index("Saturation-handling designs compared"):

@@ -1,0 +1,136 @@
+"""Fault injection across every reader: two short finished result sets of two configs are
+built with ``make reproduce``'s driver (simulate, compare, a reduced ablate, a tiny
+robustness design, figures, report); then, at random (seeded, the seed printed), one table
+of one stage of the first set is swapped for the same table of the other config and every
+reader runs: the figures stage, the report stage, ``stppc.runs show/list/compare`` and
+``stppc.catalog``. None may exit 0 with the swapped data shown as valid. Picks repeat within
+a time budget."""
+
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.faults, pytest.mark.slow, pytest.mark.cli]
+
+ROOT = Path(__file__).resolve().parent.parent
+SHORT = ["solver.t_end=2", "compare:variants=false", "compare:designs=false",
+         "robustness:robustness.samples=8", "robustness:robustness.check_samples=1",
+         "robustness:robustness.calibration.maxiter=1", "figures:formats=[png]",
+         "figures:dpi=150"]
+OTHER = "saturation.u_max=25"
+#: Time spent on random picks (s), after the sets are built.
+BUDGET_S = float(os.environ.get("STPPC_SWAP_BUDGET_S", "120"))
+
+
+def _py(*args, timeout=600):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, "PYTHONHASHSEED": "0"},
+                          check=False)
+
+
+def _build(where: Path, extra=()) -> Path:
+    p = _py("-m", "pipelines.reproduce", "--results", str(where / "results"),
+            "--build", str(where / "build"), *SHORT, *extra, "--replace", timeout=1500)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return where
+
+
+@pytest.fixture(scope="module")
+def sets(tmp_path_factory):
+    base = tmp_path_factory.mktemp("swap")
+    return _build(base / "a"), _build(base / "b", [OTHER])
+
+
+def _tables(results: Path) -> list[str]:
+    """Every parquet table under ``results`` (relative), job tables of the ablate sweep too."""
+    return sorted(str(p.relative_to(results)) for p in results.rglob("*.parquet")
+                  if not any(part.startswith(".") for part in p.relative_to(results).parts)
+                  and p.name != "catalog.parquet")
+
+
+def _readers(res: Path, build: Path, run_dir: Path, other_dir: Path):
+    """(name, argv) of every reader, pointed at the damaged set."""
+    fig_out = build / "figures"
+    return [
+        ("figures", ["-m", "pipelines.figures", f"results={res}", f"out_dir={fig_out}",
+                     "formats=[png]", "dpi=150"]),
+        ("report", ["-m", "pipelines.report", f"results={res}", f"figures={fig_out}",
+                    f"out={build / 'report.html'}"]),
+        ("runs show", ["-m", "stppc.runs", "show", str(run_dir)]),
+        ("runs list", ["-m", "stppc.runs", "list", "--root", str(res), "--json"]),
+        ("runs compare", ["-m", "stppc.runs", "compare", str(run_dir), str(other_dir),
+                          "--root", str(res)]),
+        ("catalog", ["-m", "stppc.catalog", "--root", str(res),
+                     "--out", str(build / "catalog.parquet")]),
+    ]
+
+
+def _shown_as_valid(name, p, run_dir: Path) -> bool:
+    """Whether a reader that exited 0 showed the damaged run as valid."""
+    if p.returncode != 0:
+        return False
+    if name == "runs list":
+        rows = {r["run"]: r for r in json.loads(p.stdout)}
+        mine = [r for k, r in rows.items() if Path(k).resolve() == run_dir.resolve()]
+        return not mine or mine[0]["status"] != "damaged"
+    return True
+
+
+def test_swapped_table_of_another_config_is_never_shown_as_valid(sets, tmp_path):
+    good, other = sets
+    seed = int(os.environ.get("STPPC_SWAP_SEED", time.time_ns() % 2**32))
+    print(f"seed {seed} (STPPC_SWAP_SEED={seed} repeats these picks)")
+    rng = random.Random(seed)
+    tables = [t for t in _tables(good / "results") if (other / "results" / t).is_file()]
+    assert len(tables) >= 8, tables
+    t_end = time.monotonic() + BUDGET_S
+    picks, failures = 0, []
+    while picks < 2 or (time.monotonic() < t_end and picks < len(tables)):
+        rel = tables.pop(rng.randrange(len(tables)))
+        case = tmp_path / f"pick{picks}"
+        shutil.copytree(good, case, symlinks=True)
+        shutil.copyfile(other / "results" / rel, case / "results" / rel)
+        run_dir = (case / "results" / rel).parent
+        other_dir = case / "results" / "simulate"
+        if run_dir == other_dir:
+            other_dir = case / "results" / "compare"
+        print(f"pick {picks}: {rel}")
+        for name, argv in _readers(case / "results", case / "build", run_dir, other_dir):
+            p = _py(*argv)
+            if _shown_as_valid(name, p, run_dir):
+                failures.append(f"{rel}: {name} exited 0 showing it as valid:\n"
+                                f"{p.stdout[-800:]}{p.stderr[-800:]}")
+            elif name in ("figures", "report"):  # one line naming the swapped file
+                assert Path(rel).name in p.stderr, (name, rel, p.stderr[-2000:])
+                assert "Traceback" not in p.stderr, (name, rel, p.stderr[-3000:])
+        picks += 1
+        shutil.rmtree(case)
+    assert not failures, f"seed {seed}:\n" + "\n".join(failures)
+
+
+def test_notebook_renders_a_swapped_table_as_not_verifying_in_red(sets, tmp_path):
+    """The notebook itself reads through the verified path: run directly on a damaged set
+    (as nbclient would, bypassing the stage's own check) it shows the section as "does not
+    verify" and none of the other config's claim values; the stage then refuses the HTML."""
+    from pipelines import report
+
+    good, other = sets
+    case = Path(shutil.copytree(good, tmp_path / "case", symlinks=True))
+    rel = "compare/claims.parquet"
+    shutil.copyfile(other / "results" / rel, case / "results" / rel)
+    cfg = {"results": str(case / "results"), "figures": str(case / "build/figures"),
+           "notebook": str(ROOT / "reports/report.py"),
+           "reconstruction": str(ROOT / "reports/reconstruction.md"),
+           "bench": str(tmp_path / "none.parquet"), "out": str(tmp_path / "r/report.html"),
+           "timeout": 300}
+    html = report.build_html(cfg)
+    assert report.DAMAGED_MARK in html and "does not verify:" in html
+    assert "claims.parquet" in html.split("does not verify:")[1][:600]
+    assert 'id="scorecard"' not in html  # no claim values shown
