@@ -45,7 +45,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -q -m unit $(ARGS)
 
 bench: $(STAMP)
-	$(PY) -m stppc.bench
+	$(PY) -m stppc.analysis.bench
 
 # One stage into results/paper/ (or reports/build/); ARGS are Hydra overrides of that stage.
 simulate: $(STAMP)
@@ -54,7 +54,7 @@ simulate: $(STAMP)
 compare: $(STAMP)
 	$(PY) -m pipelines.compare out_dir=results/paper/compare $(ARGS)
 
-# ablate: the standard ablation set (stppc.ablation.STANDARD_SET) as Hydra multiruns
+# ablate: the standard ablation set (stppc.analysis.ablation.STANDARD_SET) as Hydra multiruns
 ablate: $(STAMP)
 	$(PY) -m pipelines.ablate out_dir=results/paper/ablate $(ARGS)
 

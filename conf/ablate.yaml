@@ -3,7 +3,7 @@
 #   multirun:  python -m pipelines.ablate -m observer=on,off aux=on,off shift=on,off
 #              (each job -> <sweep dir>/<overrides>/; at the end <sweep dir>/ablation_summary.parquet)
 #   single:    python -m pipelines.ablate out_dir=DIR
-#              (runs stppc.ablation.STANDARD_SET as Hydra multiruns into DIR, then aggregates)
+#              (runs stppc.analysis.ablation.STANDARD_SET as Hydra multiruns into DIR, then aggregates)
 defaults:
   - config
   - _self_

@@ -18,10 +18,10 @@ defaults:
   - override hydra/job_logging: stdout
   - _self_
 
-# Also simulate the alternative readings and diagnostics of stppc.comparison.VARIANTS (the
+# Also simulate the alternative readings and diagnostics of stppc.analysis.comparison.VARIANTS (the
 # claim ledger needs them to tell "reproduced" from "reproduced under assumption").
 variants: true
-# Claim thresholds (stppc.claims.Thresholds; the module docstring says why each value).
+# Claim thresholds (stppc.analysis.claims.Thresholds; the module docstring says why each value).
 claims:
   time_tolerance_s: 1.0
   saturation_times: [7.0, 12.0]

@@ -1,4 +1,4 @@
-# Main config of every stage. Groups mirror stppc.schema.StppcConfig.
+# Main config of every stage. Groups mirror stppc.config.schema.StppcConfig.
 defaults:
   - stppc_schema
   - plant: pendulum

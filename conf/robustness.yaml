@@ -20,7 +20,7 @@ defaults:
   - override hydra/job_logging: stdout
   - _self_
 
-# Claim thresholds, as in compare.yaml (stppc.claims.Thresholds).
+# Claim thresholds, as in compare.yaml (stppc.analysis.claims.Thresholds).
 claims:
   time_tolerance_s: 1.0
   saturation_times: [7.0, 12.0]

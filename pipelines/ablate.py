@@ -2,11 +2,11 @@
 
 * In a multirun (``-m observer=on,off aux=on,off shift=on,off``) each job simulates one
   combination and writes ``trajectories.parquet``, ``metrics.parquet`` and ``run.json`` into its
-  own directory ``<sweep dir>/<overrides>/`` (:func:`stppc.ablation.job_stage`); at the end of
+  own directory ``<sweep dir>/<overrides>/`` (:func:`stppc.analysis.ablation.job_stage`); at the end of
   the multirun :class:`AblationSummary` writes ``<sweep dir>/ablation_summary.parquet``
-  (Hydra skips it when a job fails: then run ``python -m stppc.ablation aggregate SWEEP_DIR``).
+  (Hydra skips it when a job fails: then run ``python -m stppc.analysis.ablation aggregate SWEEP_DIR``).
 * Run once (``out_dir=DIR``, as ``make ablate`` and ``make reproduce`` do), it runs the standard
-  set :data:`stppc.ablation.STANDARD_SET` as Hydra multiruns into ``DIR`` (the other overrides
+  set :data:`stppc.analysis.ablation.STANDARD_SET` as Hydra multiruns into ``DIR`` (the other overrides
   apply to every job), aggregates them and writes the sweep's ``run.json``.
 """
 
@@ -25,8 +25,9 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, ROOT, SWEEP_SET_ENV, cli, guarded, path_override, run_stage
-from stppc import ablation, tracking
-from stppc.scenario import build_problem
+from stppc.analysis import ablation
+from stppc.config.scenario import build_problem
+from stppc.store import tracking
 
 NON_SWEEP_KEYS = ("out_dir", "force")
 
@@ -65,10 +66,10 @@ def expected_jobs(sweep, exclude) -> list[str]:
 
 
 def standard_set(cfg: dict, out_dir, overrides=None) -> dict:
-    """Run :data:`stppc.ablation.STANDARD_SET` into ``out_dir`` (one Hydra multirun per
+    """Run :data:`stppc.analysis.ablation.STANDARD_SET` into ``out_dir`` (one Hydra multirun per
     entry, this process's other overrides passed on; each job a run of its own, so an
     interrupted set resumes), aggregate exactly those jobs and commit the sweep directory's
-    record (:func:`stppc.tracking.tracked_container`)."""
+    record (:func:`stppc.store.tracking.tracked_container`)."""
     build_problem(cfg)  # bad input stops here, before any job
     passed = [o for o in overrides or [] if _key(o) not in NON_SWEEP_KEYS]
     exclude = sorted({*NON_SWEEP_KEYS, *(_key(o) for o in passed)})

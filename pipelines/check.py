@@ -1,7 +1,7 @@
 """Tolerance gate: ``python -m pipelines.check [overrides]``.
 
 Recomputes the comparison (STPPC, baseline, the variants of the claim ledger) and compares its
-statuses, verdicts and the gated metrics with ``gate.golden`` (:mod:`stppc.gate`). Within
+statuses, verdicts and the gated metrics with ``gate.golden`` (:mod:`stppc.analysis.gate`). Within
 tolerance: one line, exit 0. Drift: the table ``metric, golden, now, tolerance, delta`` of the
 quantities that moved, exit 1. Overrides (``make check ARGS=...``) change the scenario that is
 recomputed; the golden file stays the paper scenario's, so a changed scenario shows as drift.
@@ -22,17 +22,18 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, ROOT, cli, guarded, overrides, plain
-from stppc import comparison, gate, gate_scenarios, io, tracking
+from stppc.analysis import comparison, gate, gate_scenarios
+from stppc.engine.simulate import precompile_orders
 from stppc.errors import ConfigError
-from stppc.simulate import precompile_orders
+from stppc.store import io, tracking
 
 ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
 EXIT_DRIFT = 1
 EXIT_REFUSED = 2
-#: Golden file of :mod:`stppc.gate_scenarios`, in the directory of ``gate.golden``.
+#: Golden file of :mod:`stppc.analysis.gate_scenarios`, in the directory of ``gate.golden``.
 SCENARIO_GOLDEN = "scenario_metrics.json"
 #: The source paths whose git status decides whether the tree is clean: those of
-#: :func:`stppc.tracking.code_version` (which records the dirty flag in every golden file).
+#: :func:`stppc.store.tracking.code_version` (which records the dirty flag in every golden file).
 SOURCE_PATHS = ("stppc", "pipelines", "conf", "pyproject.toml")
 
 
@@ -82,7 +83,7 @@ def golden_path(value: str) -> Path:
 
 
 def scenario_golden_path(paper_path: Path) -> Path:
-    """The scenario golden file (:mod:`stppc.gate_scenarios`): beside the paper one."""
+    """The scenario golden file (:mod:`stppc.analysis.gate_scenarios`): beside the paper one."""
     return paper_path.with_name(SCENARIO_GOLDEN)
 
 

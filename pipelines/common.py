@@ -33,10 +33,10 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from stppc import tracking
+from stppc.config.schema import StppcConfig
 from stppc.errors import ConfigError
-from stppc.schema import StppcConfig
-from stppc.store import RunBusy, process_alive
+from stppc.store import tracking
+from stppc.store.commit import RunBusy, process_alive
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF_DIR = str(ROOT / "conf")
@@ -80,9 +80,9 @@ register_configs()
 
 
 def plain(cfg: DictConfig) -> dict:
-    """Resolved config as a plain dict, without the ``hydra`` node (:func:`stppc.config.plain`:
+    """Resolved config as a plain dict, without the ``hydra`` node (:func:`stppc.config.loader.plain`:
     undeclared ``+key`` additions and values that do not resolve are bad input)."""
-    from stppc import config
+    from stppc.config import loader as config
 
     return config.plain(cfg)
 
@@ -116,7 +116,7 @@ def job_info() -> dict:
 
 def run_stage(stage: str, fn, cfg: DictConfig) -> dict:
     """Run a stage function ``fn(cfg_dict, out_dir, overrides=...)`` as a tracked job (the
-    stage functions commit their run through :func:`stppc.tracking.tracked_run`: location
+    stage functions commit their run through :func:`stppc.store.tracking.tracked_run`: location
     checked, writer's lock, verified reuse, preflight, atomic commit, failed attempts kept
     beside the run), with the Hydra job in the run record, and print one line of what
     happened (``(reused)`` when a finished run was found and nothing was recomputed)."""
@@ -201,7 +201,9 @@ class SweepTracking(Callback):
         return {**self.__dict__, "_poller": None, "_lock": None}
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        from stppc import catalog, progress, store
+        from stppc.engine import progress
+        from stppc.store import catalog
+        from stppc.store import commit as store
 
         sweep_dir = Path(str(config.hydra.sweep.dir))
         self._identity = ident = sweep_identity(config)
@@ -261,7 +263,7 @@ class SweepTracking(Callback):
                 self._lock = None
 
     def _write_summary(self, config: DictConfig, failed: bool) -> None:
-        from stppc import catalog
+        from stppc.store import catalog
 
         if not self.catalog:
             return
@@ -281,7 +283,7 @@ class SweepTracking(Callback):
 def _read_mark(sweep_dir: Path) -> dict | None:
     import json
 
-    from stppc import store
+    from stppc.store import commit as store
 
     try:
         mark = json.loads((store.sidecar(sweep_dir) / SWEEP_MARK).read_text())
@@ -292,7 +294,8 @@ def _read_mark(sweep_dir: Path) -> dict | None:
 
 def _mark_sweep(sweep_dir: Path, identity: str | None, job: str, state: str) -> None:
     """Write the sweep directory's :data:`SWEEP_MARK` (atomically)."""
-    from stppc import io, store, tracking
+    from stppc.store import commit as store
+    from stppc.store import io, tracking
 
     try:
         io.write_json({"identity": identity, "job": job, "state": state,
@@ -309,7 +312,8 @@ _SWEEP_FILES = ("multirun.yaml", "catalog.parquet", ".submitit", "run.json",
 def _sweep_entries(sweep_dir: Path) -> tuple[list[Path], list[str], set]:
     """(entries, names of files the store did not write, sweep identities of the job
     records) of a sweep directory."""
-    from stppc import store, tracking
+    from stppc.store import commit as store
+    from stppc.store import tracking
 
     entries, foreign, idents = [], [], set()
     if not sweep_dir.is_dir():
@@ -337,7 +341,8 @@ def claim_sweep_dir(sweep_dir, identity: str, job: str) -> list[str]:
     sweep's in the catalog or a summary. Raises :class:`ConfigError` naming
     ``hydra.sweep.dir`` for an unfinished sweep of another identity (its driver was killed:
     rerun it to finish it) and for files the store did not write."""
-    from stppc import store, tracking
+    from stppc.store import commit as store
+    from stppc.store import tracking
 
     sweep_dir = Path(sweep_dir)
     held = tracking.read_record_quietly(sweep_dir)
@@ -802,7 +807,7 @@ def descendants(pid: int | None = None) -> list[int]:
 
 
 def process_running(pid: int) -> bool:
-    """Whether ``pid`` runs (:func:`stppc.store.process_alive`: a zombie does not)."""
+    """Whether ``pid`` runs (:func:`stppc.store.commit.process_alive`: a zombie does not)."""
     return process_alive(pid)
 
 
@@ -904,7 +909,7 @@ def writing(stage: str, target, kind: str = "run") -> None:
 def kept_text(target: Path | None, kind: str = "run") -> str:
     """What an interrupted stage left at ``target``: the last good run kept, the finished
     jobs of a sweep kept, or nothing written."""
-    from stppc import store
+    from stppc.store import commit as store
 
     if target is None:
         return "nothing was written"

@@ -2,7 +2,7 @@
 
 STPPC and the baseline stand-in ``ptftc`` on the same scenario (and the variants the claim
 ledger needs); writes ``trajectories.parquet``, ``metrics.parquet``, ``claims.parquet`` and
-``run.json`` into ``out_dir`` (:func:`stppc.comparison.compare_stage`).
+``run.json`` into ``out_dir`` (:func:`stppc.analysis.comparison.compare_stage`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, run_stage
-from stppc import comparison
+from stppc.analysis import comparison
 
 ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
 

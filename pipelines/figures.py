@@ -1,16 +1,16 @@
 """Figures stage: ``python -m pipelines.figures [results=... out_dir=... dpi=...]``.
 
 Reads the parquet tables (and run records) of the simulate and compare stages under
-``results`` and never simulates; draws the paper's eight figures with :mod:`stppc.figures`
+``results`` and never simulates; draws the paper's eight figures with :mod:`stppc.viz.figures`
 and writes each as PNG (``dpi`` from 150 to 1200, :data:`MAX_DPI`; each figure at most
-16384 pixels a side, :data:`stppc.figures.MAX_SIDE_PX`) and PDF into ``out_dir`` (default
+16384 pixels a side, :data:`stppc.viz.figures.MAX_SIDE_PX`) and PDF into ``out_dir`` (default
 ``reports/build/figures``), plus extras (claim ledger, ablation metrics, the benchmark of
 saturation-handling designs: ``extra_designs_tracking`` from the compare stage's
 ``designs.parquet`` and ``design_trajectories.parquet``, ``extra_designs_rms`` from the
 robustness stage's ``robustness_design_points.parquet``, of ``robustness_full/`` when that run
 exists, else of ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
 ``out_dir/run.json``. Every input is read through the store's verified-read path
-(:func:`stppc.store.read_table`): an input run that is there but does not verify stops the
+(:func:`stppc.store.commit.read_table`): an input run that is there but does not verify stops the
 stage with one line naming the file and why (exit 1), and nothing is drawn.
 
 The stage is keyed by :func:`stage_key`: the sha256 of its input files, its own code (and
@@ -29,11 +29,11 @@ import hydra
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, plain
-from stppc import io, tracking
 from stppc.errors import ConfigError
+from stppc.store import io, tracking
 
 ROOT = Path(__file__).resolve().parent.parent
-CODE = ("stppc/figures.py", "stppc/style/stppc.mplstyle", "pipelines/figures.py")
+CODE = ("stppc/viz/figures.py", "stppc/viz/style/stppc.mplstyle", "pipelines/figures.py")
 PLOT_PACKAGES = ("matplotlib", "networkx")
 PAPER_FIGURES = tuple(f"fig{k}" for k in range(1, 9))
 FORMATS = ("png", "pdf", "svg")
@@ -66,7 +66,7 @@ NEEDS = {"fig1": "simulate", "fig2": "simulate", "fig3": "simulate", "fig4": "si
 ABLATION_METRICS = ("max_abs_zeta_after_T_b", "rms_tracking_error_after_T_b",
                     "singularity_time", "obs_nrmse_2", "peak_abs_U_1", "growth_ratio_aux")
 #: ``variant`` label of the main runs in the compare stage's tables
-#: (``stppc.comparison.DEFAULT_VARIANT``; not imported here, it would load numba).
+#: (``stppc.analysis.comparison.DEFAULT_VARIANT``; not imported here, it would load numba).
 MAIN_VARIANTS = ("default",)
 
 
@@ -74,8 +74,8 @@ MAIN_VARIANTS = ("default",)
 
 def file_digest(path) -> str:
     """sha256 of a file's bytes (once per process while it is unchanged:
-    :func:`stppc.store.cached_sha256`)."""
-    from stppc import store
+    :func:`stppc.store.commit.cached_sha256`)."""
+    from stppc.store import commit as store
 
     return store.cached_sha256(path)
 
@@ -130,9 +130,9 @@ def stage_key(inputs: dict, code, params: dict, packages=(), drop=()) -> str:
 
 def cached_record(record_path, key: str, force: bool = False) -> dict | None:
     """The stage record at ``record_path`` when it carries ``key`` and its run verifies
-    (:func:`stppc.store.verify`: every listed file byte for byte, the record sealed); else
+    (:func:`stppc.store.commit.verify`: every listed file byte for byte, the record sealed); else
     None. A run with the right key that does not verify is reported on stderr."""
-    from stppc import store
+    from stppc.store import commit as store
 
     if force:
         return None
@@ -172,7 +172,7 @@ def input_paths(results) -> dict:
 RUN_OF = {"simulate": "simulate", "compare": "compare", "metrics": "compare",
           "claims": "compare", "ablate": "ablate", "designs": "compare",
           "robustness_designs": "robustness", "robustness_full_designs": "robustness_full"}
-#: Order of the benchmark designs in the designs figures (``stppc.layout.DESIGNS``; not
+#: Order of the benchmark designs in the designs figures (``stppc.engine.layout.DESIGNS``; not
 #: imported here, it would load numba); labels not listed follow in table order.
 DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
 
@@ -184,9 +184,9 @@ STAGE_OF = {"simulate": "simulate", "compare": "compare", "ablate": "ablate",
 
 def run_states(results) -> dict:
     """Run directory (under ``results``) -> (state, record, why) of every run the stage may
-    read, through the store's verified-read path (:func:`stppc.store.run_state`): absent, ok
+    read, through the store's verified-read path (:func:`stppc.store.commit.run_state`): absent, ok
     or damaged. A run whose record names another stage counts as damaged."""
-    from stppc import store
+    from stppc.store import commit as store
 
     r = Path(results)
     out = {}
@@ -212,7 +212,7 @@ def damaged_inputs(results, states=None) -> list[str]:
 
 def damage_error(results, problems) -> Exception:
     """The error of a reader that found damaged inputs: the first problem, and what to do."""
-    from stppc import store
+    from stppc.store import commit as store
 
     more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
     return store.RunDamaged(f"{problems[0]}{more}; an input under {results} does not verify: "
@@ -221,7 +221,7 @@ def damage_error(results, problems) -> Exception:
 
 def input_problems(results, states=None) -> dict:
     """Input group -> why it cannot be used (absent, not written by its run, or its run does
-    not verify: :func:`stppc.store.verify`), for the groups that cannot."""
+    not verify: :func:`stppc.store.commit.verify`), for the groups that cannot."""
     states = run_states(results) if states is None else states
     out = {}
     for g, files in INPUTS.items():
@@ -275,7 +275,7 @@ def baseline_singularity(metrics=None, record=None):
 
 
 def _units(sim_cfg: dict):
-    from stppc import figures
+    from stppc.viz import figures
 
     if sim_cfg.get("plant", {}).get("kind") == "pendulum":
         return figures.PENDULUM_UNITS
@@ -314,8 +314,9 @@ def design_tracks(traj, design_traj, designs) -> tuple[dict, dict]:
 
 def draw(results) -> tuple[dict, dict]:
     """Draw every figure whose inputs exist; returns (name -> Figure, name -> missing reason)."""
-    from stppc import figures, store
-    from stppc.scenario import build_graph
+    from stppc.config.scenario import build_graph
+    from stppc.store import commit as store
+    from stppc.viz import figures
 
     r = Path(results)
     states = run_states(r)
@@ -398,9 +399,9 @@ def draw(results) -> tuple[dict, dict]:
 def figures_stage(cfg: dict) -> dict:
     """Run the figures stage for the plain config ``cfg`` (keys of ``conf/figures.yaml``):
     the figure files and ``run.json`` are written into a staging directory and committed as
-    the run ``out_dir`` in one step (:mod:`stppc.store`); reused when the stage key is
+    the run ``out_dir`` in one step (:mod:`stppc.store.commit`); reused when the stage key is
     unchanged and the run verifies."""
-    from stppc import store
+    from stppc.store import commit as store
 
     validate(cfg)
     results = Path(cfg["results"])
@@ -430,7 +431,7 @@ def figures_stage(cfg: dict) -> dict:
         staging = store.Staging(out, None)
         try:
             figs, missing = draw(results)
-            from stppc.figures import MAX_SIDE_PX, pixel_size, render
+            from stppc.viz.figures import MAX_SIDE_PX, pixel_size, render
 
             for name, fig in figs.items():  # before any is rendered: nothing half written
                 w, h = pixel_size(fig, cfg["dpi"])
@@ -462,7 +463,7 @@ EXIT_DAMAGED = 1
 
 def stops_on_damage(stage: str):
     """Decorator of an entry point: an input that does not verify
-    (:class:`stppc.store.RunDamaged`) ends the process with one line naming the stage, the
+    (:class:`stppc.store.commit.RunDamaged`) ends the process with one line naming the stage, the
     file and why, and :data:`EXIT_DAMAGED`."""
     import functools
     import sys
@@ -470,7 +471,7 @@ def stops_on_damage(stage: str):
     def wrap(fn):
         @functools.wraps(fn)
         def inner(*args, **kwargs):
-            from stppc.store import RunDamaged
+            from stppc.store.commit import RunDamaged
 
             try:
                 return fn(*args, **kwargs)

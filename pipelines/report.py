@@ -21,7 +21,7 @@ Every input goes through the store's verified-read path (:func:`input_damage`): 
 ``results`` or the figures run that does not verify, or figures drawn from other tables than
 the ones there now, stop the stage before the notebook runs with one line naming the file and
 why (exit 1); the previous report is neither replaced nor reused. The notebook itself reads
-only through :func:`stppc.store.read_table` and renders an input that does not verify as
+only through :func:`stppc.store.commit.read_table` and renders an input that does not verify as
 "does not verify: <file>: <why>" in red; such an HTML file is never written as the report.
 """
 
@@ -47,8 +47,8 @@ from pipelines.figures import (
     stage_key,
     stops_on_damage,
 )
-from stppc import io, tracking
 from stppc.errors import ConfigError
+from stppc.store import io, tracking
 
 CODE = ("pipelines/report.py",)
 TITLE = "stppc reproduction report"
@@ -112,10 +112,10 @@ DAMAGED_MARK = 'class="damaged"'
 
 def input_damage(cfg: dict) -> list[str]:
     """``"<file>: <why>"`` of every input that is there but cannot be shown as fact: a run
-    under ``results`` or the figures run that does not verify (:func:`stppc.store.run_state`),
+    under ``results`` or the figures run that does not verify (:func:`stppc.store.commit.run_state`),
     a figures run of another stage, or figures drawn from other tables than the ones under
     ``results`` now (a table changed since the figures stage ran)."""
-    from stppc import store
+    from stppc.store import commit as store
 
     problems = damaged_inputs(cfg["results"])
     fig = Path(cfg["figures"])
@@ -223,11 +223,11 @@ def report_stage(cfg: dict) -> dict:
 
     The scenario table (:func:`scenario_path`) and the HTML file are written atomically,
     then their record ``<out stem>.json`` with both files' sizes and sha256, the scenario
-    table itself and a seal (:mod:`stppc.store`): a kill before the record leaves complete
+    table itself and a seal (:mod:`stppc.store.commit`): a kill before the record leaves complete
     files beside an older record that no longer matches them, so the next run recomputes.
     Reused when the key is unchanged and the files verify."""
     from pipelines.reproduce import provenance
-    from stppc import store
+    from stppc.store import commit as store
 
     validate(cfg)
     if problems := input_damage(cfg):  # before anything is computed or written

@@ -15,7 +15,7 @@ makes them ``results/NAME`` and ``reports/build/NAME`` (a named result set, kept
 paper scenario's).
 
 Every stage reuses its previous output when its key is unchanged: the simulation stages by
-config hash and code fingerprint (:func:`stppc.tracking.reusable`), the figures and report by
+config hash and code fingerprint (:func:`stppc.store.tracking.reusable`), the figures and report by
 the hash of their input files and code (:func:`pipelines.figures.stage_key`). Heavy modules
 (numba, matplotlib, nbclient) are imported only by a stage that has to recompute, so a run
 with nothing changed takes about a second or two. A stage whose code is not in this checkout
@@ -172,10 +172,10 @@ def _stage_present(stage: str) -> bool:
 
 def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
     """Call a simulation stage function ``fn(cfg, out, overrides=...)`` as its entry point
-    does: the stage commits through :func:`stppc.tracking.tracked_run`, its record marked
-    as a stage of the result set ``ctx.results`` (:func:`stppc.tracking.result_set`: a
+    does: the stage commits through :func:`stppc.store.tracking.tracked_run`, its record marked
+    as a stage of the result set ``ctx.results`` (:func:`stppc.store.tracking.result_set`: a
     stage run alone into it later keeps the named-set rule)."""
-    from stppc import tracking
+    from stppc.store import tracking
 
     ov = [*ctx.for_stage(stage), *(["force=true"] if ctx.force else [])]
     ident = {"results": str(ctx.results.absolute()), "overrides": ctx.requested(stage),
@@ -188,7 +188,7 @@ def _sim_stage(ctx: Context, stage: str, load) -> Outcome:
     """A simulation stage writing ``<results>/<stage>``: reused when its run record matches
     the composed config and the code (checked before ``load`` imports the stage's module,
     which may pull in numba); else run through the function ``load()`` returns."""
-    from stppc import tracking
+    from stppc.store import tracking
 
     out = ctx.results / stage
     cfg = ctx.stage_config(stage)
@@ -208,7 +208,7 @@ def _missing(stage: str, lacks: str) -> Outcome | None:
 
 def run_simulate(ctx: Context) -> Outcome:
     def load():
-        from stppc import stages
+        from stppc.stages import simulate as stages
 
         return stages.simulate_stage
 
@@ -220,7 +220,7 @@ def run_compare(ctx: Context) -> Outcome:
     if missing:
         return missing
     import pipelines.compare  # noqa: F401  (registers the compare schema with Hydra)
-    from stppc import comparison
+    from stppc.analysis import comparison
 
     o = _sim_stage(ctx, "compare", lambda: comparison.compare_stage)
     rec = o.extra.get("record")
@@ -277,7 +277,7 @@ def run_robustness(ctx: Context) -> Outcome:
     import pipelines.robustness  # noqa: F401  (registers the robustness schema with Hydra)
 
     def load():
-        from stppc import robustness
+        from stppc.analysis import robustness
 
         return robustness.robustness_stage
 
@@ -302,8 +302,8 @@ def _key(override: str) -> str:
 
 def semantic_overrides(items, driver_defaults=()) -> list[str]:
     """The overrides among ``items`` that change what a stage computes
-    (:func:`stppc.tracking.semantic_overrides`)."""
-    from stppc.tracking import semantic_overrides as semantic
+    (:func:`stppc.store.tracking.semantic_overrides`)."""
+    from stppc.store.tracking import semantic_overrides as semantic
 
     return semantic(items, driver_defaults)
 
@@ -407,7 +407,7 @@ def _run_row(stage: str, where: Path, rec: dict | None, driver_defaults=None) ->
         return row
     row.update(status=rec.get("status"), config_hash=rec.get("config_hash"),
                overrides=recorded_overrides(stage, rec, driver_defaults), **_code_columns(rec))
-    from stppc.tracking import NON_SEMANTIC_KEYS
+    from stppc.store.tracking import NON_SEMANTIC_KEYS
 
     if isinstance(rec.get("config"), dict) and (ROOT / "conf" / f"{CONFIG_NAME[stage]}.yaml"
                                                 ).is_file():
@@ -505,9 +505,9 @@ def replacement_conflict(ctx: Context, only=None) -> str | None:
     A computing stage about to run conflicts when its record in ``ctx.results`` carries
     user overrides (:func:`recorded_overrides`) other than the ones given now. A set built
     without overrides (the paper scenario) may be replaced: plain ``make reproduce``
-    rebuilds it. The rule itself is :func:`stppc.tracking.overrides_conflict`, which a stage
+    rebuilds it. The rule itself is :func:`stppc.store.tracking.overrides_conflict`, which a stage
     run alone into the set applies too."""
-    from stppc.tracking import overrides_conflict
+    from stppc.store.tracking import overrides_conflict
 
     old, new = {}, {}
     for stage in SIM_STAGES:
@@ -604,8 +604,8 @@ def reproduce(ctx: Context, only=None) -> dict:
 
     from pipelines.common import CONF_DIR
     from stppc.errors import ConfigError
-    from stppc.store import RunBusy, RunDamaged
-    from stppc.tracking import StageFailed
+    from stppc.store.commit import RunBusy, RunDamaged
+    from stppc.store.tracking import StageFailed
 
     outcomes = {}
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR, job_name="reproduce"):

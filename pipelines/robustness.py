@@ -3,7 +3,7 @@
 Which claims of the paper hold across plausible values of the unknowns of the assumptions
 register (ranges and reasons in ``conf/robustness.yaml``): a scrambled Sobol design run through
 the batched engine for STPPC and the baseline stand-in, fractions holding with confidence
-intervals, sensitivity and calibration (:func:`stppc.robustness.robustness_stage`). Writes
+intervals, sensitivity and calibration (:func:`stppc.analysis.robustness.robustness_stage`). Writes
 ``samples.parquet``, ``robustness.parquet``, ``sensitivity.parquet``, ``calibration.parquet``
 and ``run.json`` (last) into ``out_dir``. ``robustness.samples=64`` is the reduced size.
 """
@@ -15,7 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, run_stage
-from stppc import robustness
+from stppc.analysis import robustness
 
 ConfigStore.instance().store(name="robustness_schema", node=robustness.RobustnessConfig)
 

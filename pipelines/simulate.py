@@ -15,20 +15,21 @@ from pipelines.common import CONF_DIR, cli, guarded, run_stage
 
 
 def simulate(cfg: dict, out_dir, overrides=None) -> dict:
-    """The simulate stage (:func:`stppc.stages.simulate_stage`), but a finished run that
+    """The simulate stage (:func:`stppc.stages.simulate.simulate_stage`), but a finished run that
     verifies is returned before the simulation code is imported: numba, scipy and the
     kernels cost about a second per process, which a rerun of a finished sweep would pay in
     every worker only to find that there is nothing to do. The check is the stage's own
-    first step (:func:`stppc.tracking.reuse` after :func:`stppc.store.check_target`,
+    first step (:func:`stppc.store.tracking.reuse` after :func:`stppc.store.commit.check_target`,
     read without the lock, quiet); anything else goes to the stage, which repeats it."""
-    from stppc import store, tracking
+    from stppc.store import commit as store
+    from stppc.store import tracking
 
     target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
                                 stage="simulate")
     rec = tracking.reuse(target, cfg, "simulate")
     if rec is not None:
         return rec
-    from stppc import stages
+    from stppc.stages import simulate as stages
 
     return stages.simulate_stage(cfg, out_dir, overrides=overrides)
 

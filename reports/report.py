@@ -43,8 +43,9 @@ from pathlib import Path
 import pandas as pd
 from IPython.display import HTML, Markdown, display
 
-from stppc import store, tracking
-from stppc.figures import CAPTIONS as CAPTION  # the paper's figure captions, verbatim
+from stppc.store import commit as store
+from stppc.store import tracking
+from stppc.viz.figures import CAPTIONS as CAPTION  # the paper's figure captions, verbatim
 
 pd.set_option("display.max_rows", 200)
 R, FIG = Path(RESULTS), Path(FIGURES)
@@ -60,7 +61,7 @@ _STATES = {}
 
 def run_record(run_dir):
     """The record of the run in ``run_dir`` when it verifies (the store's verified-read path,
-    ``stppc.store.run_state``), else None: absent, or damaged (then noted in BROKEN)."""
+    ``stppc.store.commit.run_state``), else None: absent, or damaged (then noted in BROKEN)."""
     d = Path(run_dir)
     if d not in _STATES:
         _STATES[d] = store.run_state(d)
@@ -255,7 +256,7 @@ display(Markdown("\n".join(lines)))
 # ## Claim scorecard
 #
 # The seven claims the paper makes about its results (Section 4), each turned into a measured
-# value, a threshold and a verdict by `stppc.claims` (read here from `claims.parquet`).
+# value, a threshold and a verdict by `stppc.analysis.claims` (read here from `claims.parquet`).
 
 # %%
 VERDICT_STYLE = {"reproduced": "background:#d8f3e6", "not reproduced": "background:#fadbd8",
@@ -410,7 +411,7 @@ def details(summary_text, table_html):
 if metrics is None:
     display(HTML(unavailable(R / "compare", "compare/metrics.parquet (compare stage not run)")))
 else:
-    from stppc.metrics import worst_over_agents
+    from stppc.analysis.metrics import worst_over_agents
 
     display(HTML(diff_box("compare", "Every table of this section")))
     main = metrics[metrics["variant"] == "default"] if "variant" in metrics else metrics
@@ -422,7 +423,7 @@ else:
         cols[f"{name}: worst follower"] = w["worst_agent"].map(lambda a: a or "")
     tab = pd.DataFrame(cols)
     display(Markdown("Per-follower metrics are shown for the worst follower "
-                     "(`stppc.metrics.worst_over_agents`; 0 = a run-level metric)."))
+                     "(`stppc.analysis.metrics.worst_over_agents`; 0 = a run-level metric)."))
     display(HTML(tab.map(fmt).to_html(classes="comparison", table_id="comparison")))
     runs = pd.DataFrame.from_dict((cmp_rec or {}).get("runs", {}), orient="index")
     if not runs.empty:
@@ -493,16 +494,16 @@ if bench_path.is_file():
         }).to_html(index=False, classes="bench-targets")))
     display(HTML(details("every benchmark row", bench.map(fmt).to_html(index=False))))
     try:
-        from stppc.bench import scaling_figure
+        from stppc.analysis.bench import scaling_figure
     except ImportError:
-        display(HTML(missing_box("stppc.bench.scaling_figure (not in this version)")))
+        display(HTML(missing_box("stppc.analysis.bench.scaling_figure (not in this version)")))
     else:
-        from stppc.figures import render
+        from stppc.viz.figures import render
 
         fig = scaling_figure(bench)
         if fig is not None:
             display(HTML(f'<figure class="bench-figure">{img_tag(render(fig, "png", 150), "scaling", "70%")}'
-                         "<figcaption>stppc.bench.scaling_figure</figcaption></figure>"))
+                         "<figcaption>stppc.analysis.bench.scaling_figure</figcaption></figure>"))
 else:
     display(HTML(missing_box("results/bench.parquet (run make bench)")))
 
@@ -556,8 +557,8 @@ else:
 
     sens = load("sensitivity.parquet", RB)
     if sens is not None:
-        from stppc.figures import render
-        from stppc.robustness import deciders, sensitivity_figure
+        from stppc.analysis.robustness import deciders, sensitivity_figure
+        from stppc.viz.figures import render
 
         display(Markdown("### Sensitivity: which unspecified parameter decides each claim"))
         dec = deciders(sens)
@@ -565,7 +566,7 @@ else:
         fig = sensitivity_figure(sens)
         display(HTML(f'<figure class="robustness-figure">{img_tag(render(fig, "png", 150), "sensitivity")}'
                      "<figcaption>First-order index of each claim's outcome and Spearman's rho "
-                     "of its measured value, by parameter (stppc.robustness.sensitivity_figure)"
+                     "of its measured value, by parameter (stppc.analysis.robustness.sensitivity_figure)"
                      "</figcaption></figure>"))
 
     cal = load("calibration.parquet", RB)

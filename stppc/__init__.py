@@ -3,7 +3,7 @@
 Importing the package sets one place for numba's compiled-code cache, ``<repository
 root>/.numba_cache``, unless ``NUMBA_CACHE_DIR`` is already set in the environment (which
 then wins). numba reads the variable when it is first imported, and every way into the
-project (``make``, ``python -m pipelines.*``, ``python -m stppc.*``, :func:`stppc.config.load`,
+project (``make``, ``python -m pipelines.*``, ``python -m stppc.*``, :func:`stppc.config.loader.load`,
 the tests, the launchers' worker processes) imports this package before numba, so all of them
 share the kernels compiled once instead of compiling them again (tens of seconds each).
 Outside a source checkout (no ``pyproject.toml`` beside the package) numba's own default is
@@ -35,10 +35,10 @@ def compiled_sources_key(package_dir=None) -> str:
     directory by this hash makes any such edit compile afresh."""
     h = hashlib.sha256()
     here = Path(package_dir) if package_dir else Path(__file__).resolve().parent
-    for p in sorted(here.glob("*.py")):
+    for p in sorted(here.rglob("*.py")):  # every subpackage
         text = p.read_bytes()
         if b"njit" in text:
-            h.update(p.name.encode() + b"\0" + text)
+            h.update(p.relative_to(here).as_posix().encode() + b"\0" + text)
     return h.hexdigest()[:16]
 
 

@@ -48,8 +48,8 @@ KERNEL_VARIANTS = (
 )
 _PRECOMPILE = """\
 import json, sys
-from stppc.scenario import build_problem
-from stppc.simulate import run_rk4, run_solve_ivp
+from stppc.config.scenario import build_problem
+from stppc.engine.simulate import run_rk4, run_solve_ivp
 with open(sys.argv[1]) as fh:
     prob = build_problem(json.load(fh))
 {call}
@@ -76,7 +76,7 @@ def precompile_kernels(tmp_dir: Path) -> list[str]:
     cache = Path(numba.config.CACHE_DIR or "")
     if not numba.config.CACHE_DIR:
         return []
-    from stppc.gate_scenarios import CHAIN3  # gains and states for n = 3
+    from stppc.analysis.gate_scenarios import CHAIN3  # gains and states for n = 3
 
     third = [f"{k}={json.dumps(v).replace(' ', '')}" for k, v in CHAIN3.items() if k != "plant"]
     short = {2: ["solver.t_end=0.6"], 3: ["plant=chain3", "solver.t_end=0.6", *third]}

@@ -3,7 +3,7 @@
 Everything here is written from the paper (Chang, Bai, Wen, Wei, Electronics 2025) and the
 readings of ``reports/reconstruction.md``; nothing is imported from the stppc equation modules
 (controller, observer, auxiliary, baseline, leader, performance, plant). The barrier function
-and its partials come from sympy. The compiled engine (``stppc.engine``) is only called through
+and its partials come from sympy. The compiled engine (``stppc.engine.kernel``) is only called through
 :func:`engine_eval`, to compare its right-hand side and observation channels with
 :func:`reference` at random states.
 
@@ -34,7 +34,7 @@ import math
 import numpy as np
 import sympy as sp
 
-from stppc.schema import StppcConfig
+from stppc.config.schema import StppcConfig
 
 # --------------------------------------------------------------------------- barrier (sympy)
 _z, _T, _pl, _pu = sp.symbols("zeta T P_l P_u", real=True)
@@ -336,9 +336,9 @@ def random_state(cfg: dict, rng: np.random.Generator, t: float) -> np.ndarray:
 
 def engine_eval(cfg: dict, t: float, X: np.ndarray):
     """The compiled engine at (t, X): (observation channels by name, dX)."""
-    from stppc.engine import observe_flat, rhs_flat
-    from stppc.layout import channel_names
-    from stppc.scenario import build_problem
+    from stppc.config.scenario import build_problem
+    from stppc.engine.kernel import observe_flat, rhs_flat
+    from stppc.engine.layout import channel_names
 
     p = build_problem(cfg)
     N, S = X.shape
@@ -380,10 +380,11 @@ def module_values(cfg: dict, t: float, X: np.ndarray) -> dict:
     code: numba's on-disk cache of the engine's kernels is keyed on engine.py alone, so after
     an edit of e.g. controller.py a warm cache (``NUMBA_CACHE_DIR``) keeps running the old
     inlined equations while the module functions themselves recompile."""
-    from stppc import auxiliary, baseline, controller, leader, observer, performance
-    from stppc.auxiliary import AUX_TOP_READINGS
-    from stppc.controller import ADAPTIVE_FORMS, THETA_PLACEMENTS
-    from stppc.performance import F_FORMS
+    from stppc.designs import baseline
+    from stppc.model import auxiliary, controller, leader, observer, performance
+    from stppc.model.auxiliary import AUX_TOP_READINGS
+    from stppc.model.controller import ADAPTIVE_FORMS, THETA_PLACEMENTS
+    from stppc.model.performance import F_FORMS
 
     plant, ctl, topo, lead = cfg["plant"], cfg["controller"], cfg["topology"], cfg["leader"]
     n = plant["order"]

@@ -33,11 +33,12 @@ def run_module(module: str, *args, timeout=600) -> subprocess.CompletedProcess:
 
 
 def commit_run(target, record: dict, tables=None) -> dict:
-    """Commit the run ``target`` the way a stage does (:class:`stppc.store.Staging`): the
+    """Commit the run ``target`` the way a stage does (:class:`stppc.store.commit.Staging`): the
     parquet ``tables`` (name -> DataFrame) carry the config hash of ``record["config"]``
     (when it has one) and the record is written last with its manifest and seal, so that the
     readers verify it. Returns the sealed record."""
-    from stppc import store, tracking
+    from stppc.store import commit as store
+    from stppc.store import tracking
 
     cfg = record.get("config")
     h = tracking.config_hash(cfg) if cfg is not None else None

@@ -1,6 +1,7 @@
 import pytest
 
-from stppc import ablation, io, tracking
+from stppc.analysis import ablation
+from stppc.store import io, tracking
 from tests.conftest import compose_plain
 from tests.stage_configs import run_module
 
@@ -75,12 +76,12 @@ def test_multirun_callback_and_standalone_aggregation_after_a_failed_job(tmp_pat
              f"hydra.sweep.dir={bad_sweep}")
     assert p.returncode != 0
     assert not (bad_sweep / ablation.SUMMARY_NAME).exists()  # Hydra skipped the callback
-    p = run_module("stppc.ablation", "aggregate", str(bad_sweep))
+    p = run_module("stppc.analysis.ablation", "aggregate", str(bad_sweep))
     assert p.returncode == 0, p.stderr
     summary = io.read_parquet(bad_sweep / ablation.SUMMARY_NAME)
     assert set(summary["job"]) == {"controller.c=[52,58],solver.t_end=1.0"}
     assert set(summary["status"]) == {"ok"}
-    assert run_module("stppc.ablation", "aggregate", str(tmp_path / "none")).returncode == 2
+    assert run_module("stppc.analysis.ablation", "aggregate", str(tmp_path / "none")).returncode == 2
 
 
 @pytest.mark.slow
@@ -103,7 +104,7 @@ def test_standard_set_driver(tmp_path):
 def test_headline_has_one_row_per_job():
     import pandas as pd
 
-    from stppc.ablation import headline
+    from stppc.analysis.ablation import headline
 
     rows = []
     for job, status in [("a", "ok"), ("b", "singular"), ("c", "diverged"), ("d", "failed")]:

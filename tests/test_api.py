@@ -1,4 +1,4 @@
-"""The Python API (:func:`stppc.config.load`), the shared compile cache, and the rerun of a
+"""The Python API (:func:`stppc.config.loader.load`), the shared compile cache, and the rerun of a
 finished run without loading the simulation code."""
 
 import json
@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 
 import stppc
-from stppc import config, tracking
+from stppc.config import loader as config
 from stppc.errors import ConfigError
+from stppc.store import tracking
 
 pytestmark = [pytest.mark.cli]
 
@@ -31,9 +32,9 @@ def _python(code, cwd, env=None, timeout=300):
 def test_load_from_any_directory_without_pipelines_or_hydra_state(tmp_path):
     out = _python(
         "import sys, json\n"
-        "import stppc.config\n"
+        "import stppc.config.loader\n"
         "assert 'hydra' not in sys.modules  # importing the module does not load Hydra\n"
-        "cfg = stppc.config.load(['saturation.u_max=25', 'aux=off'])\n"
+        "cfg = stppc.config.loader.load(['saturation.u_max=25', 'aux=off'])\n"
         "assert not any(m.startswith('pipelines') for m in sys.modules)\n"
         "print(json.dumps([cfg['out_dir'], cfg['controller']['aux'], "
         "cfg['saturation']['u_max']]))\n", cwd=tmp_path)
@@ -97,7 +98,7 @@ def test_python_api_example_of_the_architecture_doc_runs_verbatim():
     m = re.search(r"^Python API:.*?```python\n(.*?)```", doc, flags=re.DOTALL | re.MULTILINE)
     assert m, "docs/ARCHITECTURE.md has no Python API example"
     code = m.group(1)
-    assert "stppc.config import load" in code
+    assert "stppc.config.loader import load" in code
     exec(compile(code, "docs/ARCHITECTURE.md", "exec"), {})  # noqa: S102 (the doc's own code)
 
 
@@ -122,18 +123,18 @@ def test_numba_cache_is_keyed_by_every_source_numba_compiles(tmp_path):
     shutil.copytree(ROOT / "stppc", pkg)
     key = stppc.compiled_sources_key(pkg)
     assert key == stppc.compiled_sources_key()
-    ctrl = pkg / "controller.py"
+    ctrl = pkg / "model" / "controller.py"
     ctrl.write_text(ctrl.read_text().replace("1.5", "1.51", 1))
     assert stppc.compiled_sources_key(pkg) != key
-    ctrl.write_bytes((ROOT / "stppc" / "controller.py").read_bytes())
-    fig = pkg / "figures.py"
+    ctrl.write_bytes((ROOT / "stppc" / "model" / "controller.py").read_bytes())
+    fig = pkg / "viz" / "figures.py"
     fig.write_text(fig.read_text() + "\n# a presentation-only edit\n")
     assert stppc.compiled_sources_key(pkg) == key
 
 
 def test_entry_points_load_stppc_before_numba(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    code = "import pipelines.simulate, stppc.stages"
+    code = "import pipelines.simulate, stppc.stages.simulate"
     log = subprocess.run([sys.executable, "-X", "importtime", "-c", code], cwd=tmp_path,
                          env=env, capture_output=True, text=True, timeout=300,
                          check=True).stderr
@@ -155,6 +156,6 @@ def test_rerun_of_a_finished_run_does_not_load_the_simulation_code(tmp_path):
     # (not reused when the sources changed in between: another fingerprint)
     assert again.returncode == 0 and "simulate: ok (reused)" in again.stdout, again.stdout
     loaded = {ln.split("|")[-1].strip() for ln in again.stderr.splitlines() if "|" in ln}
-    assert "stppc.store" in loaded and "stppc.io" in loaded  # the run was verified
-    assert not loaded & {"numba", "scipy", "stppc.stages", "stppc.engine"}, sorted(
-        loaded & {"numba", "scipy", "stppc.stages", "stppc.engine"})
+    assert "stppc.store.commit" in loaded and "stppc.store.io" in loaded  # the run was verified
+    assert not loaded & {"numba", "scipy", "stppc.stages.simulate", "stppc.engine.kernel"}, sorted(
+        loaded & {"numba", "scipy", "stppc.stages.simulate", "stppc.engine.kernel"})

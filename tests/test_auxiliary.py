@@ -1,4 +1,4 @@
-"""Equation tests of stppc/auxiliary.py (the auxiliary system of eq. 9, R5), derived
+"""Equation tests of stppc/model/auxiliary.py (the auxiliary system of eq. 9, R5), derived
 independently of the implementation: closed forms and identities of the top of the chain, the
 exact solution of the linear chain, its rest state without saturation and its equilibrium under
 a constant saturation error, and the compiled engine's chain and the cancellation of the
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc import auxiliary
+from stppc.model import auxiliary
 from tests.equation_support import (
     TIMES,
     VARIANTS,

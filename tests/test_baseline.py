@@ -1,4 +1,4 @@
-"""Equation tests of stppc/baseline.py (the stand-in for ref. [30], reconstruction.md "The
+"""Equation tests of stppc/designs/baseline.py (the stand-in for ref. [30], reconstruction.md "The
 baseline stand-in", A15), derived independently of the implementation: the prescribed-time
 bound and its derivative against sympy and finite differences, the sig function, the known
 closed-form settling time of the predefined-time term, the actuator fault, and the compiled
@@ -11,7 +11,7 @@ import pytest
 import sympy as sp
 from scipy.integrate import quad
 
-from stppc import baseline
+from stppc.designs import baseline
 from tests.equation_support import (
     TIMES,
     block,

@@ -4,8 +4,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from stppc import bench, engine, performance
-from stppc.scenario import build_problem
+from stppc.analysis import bench
+from stppc.config.scenario import build_problem
+from stppc.engine import kernel as engine
+from stppc.model import performance
 
 
 def test_counter_counts_the_part_functions_own_code():

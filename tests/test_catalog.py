@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from stppc import catalog, io, tracking
+from stppc.store import catalog, io, tracking
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -76,7 +76,7 @@ def test_old_record_gets_metrics_from_trajectories_once(cfg, tmp_path):
     out = tmp_path / "catalog.parquet"
     first = catalog.build([run], out)
     assert first["metric.max_abs_zeta_after_T_b"].iloc[0] == 0.5
-    from stppc import runs  # the sweep listing shows the headline metrics, in this order
+    from stppc.store import runs  # the sweep listing shows the headline metrics, in this order
 
     assert sorted(runs.HEADLINE) == sorted(tracking.headline_metrics(table, cfg))
     (run / "trajectories.parquet").unlink()  # an unchanged record is not read again
@@ -142,7 +142,7 @@ def test_catalog_doc_has_every_column_with_unit_and_meaning():
     assert all(documented[c][1] for c in catalog.BASE_COLUMNS)
     for prefix in catalog.PREFIXES:
         assert any(name.startswith(prefix) for name in documented), prefix
-    from stppc import runs
+    from stppc.store import runs
 
     assert set(runs.HEADLINE) <= set(documented)
     extra = [n for n in documented if n not in catalog.BASE_COLUMNS and "." not in n

@@ -3,7 +3,7 @@ import copy
 import numpy as np
 import pytest
 
-from stppc import claims, comparison
+from stppc.analysis import claims, comparison
 from tests.stage_configs import compose_stage
 
 pytestmark = [pytest.mark.unit]

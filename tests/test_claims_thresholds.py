@@ -1,7 +1,7 @@
 """The meaning of every claim threshold at its boundary: a value just inside passes and a value
 just outside fails, on small synthetic metric tables (units in each test's docstring).
 
-These pin the comparison operators of :mod:`stppc.claims` (``<=`` against ``<``, which side of
+These pin the comparison operators of :mod:`stppc.analysis.claims` (``<=`` against ``<``, which side of
 a tolerance is inclusive) that the gate's verdicts on the paper scenario do not reach.
 """
 
@@ -10,8 +10,8 @@ import math
 import pandas as pd
 import pytest
 
-from stppc import claims
-from stppc.metrics import View
+from stppc.analysis import claims
+from stppc.analysis.metrics import View
 
 pytestmark = [pytest.mark.unit]
 

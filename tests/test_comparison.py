@@ -2,8 +2,9 @@
 import pandas as pd
 import pytest
 
-from stppc import claims, comparison, io, tracking
+from stppc.analysis import claims, comparison
 from stppc.errors import ConfigError
+from stppc.store import io, tracking
 from tests.stage_configs import compose_stage, run_module
 
 pytestmark = [pytest.mark.cli]
@@ -24,7 +25,7 @@ def stage_dir(compare_cfg, tmp_path_factory):
 def test_plan_same_scenario_for_both_controllers(compare_cfg):
     runs = comparison.plan(compare_cfg)
     stppc, base = runs[0], runs[1]
-    assert (stppc.name, stppc.controller) == ("stppc", "stppc")
+    assert (stppc.name, stppc.model.controller) == ("stppc", "stppc")
     assert (base.name, base.controller) == ("baseline", "ptftc")
     for key in ("plant", "topology", "leader", "disturbance", "saturation", "solver",
                 "scenario"):
@@ -100,7 +101,7 @@ def test_stage_writes_design_trajectories_listed_in_the_record(stage_dir, capsys
     """The benchmark designs that are not main runs get their trajectories, with the columns of
     trajectories.parquet and the ``run`` of their designs.parquet rows; the file is in the
     record's manifest, so reuse verifies it byte for byte."""
-    from stppc import store
+    from stppc.store import commit as store
 
     out, rec = stage_dir
     main = io.read_parquet(out / "trajectories.parquet")
@@ -116,7 +117,7 @@ def test_stage_writes_design_trajectories_listed_in_the_record(stage_dir, capsys
         assert d["t"].max() == pytest.approx(float(t_last.iloc[0]))
     assert comparison.DESIGN_TRAJECTORIES_FILE in rec["files"]
     assert not store.verify(out)
-    from stppc import runs
+    from stppc.store import runs
 
     assert runs.main(["show", str(out)]) == 0
     files = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("files"))

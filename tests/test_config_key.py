@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 
-from stppc import tracking
+from stppc.store import tracking
 
 pytestmark = [pytest.mark.unit]
 
@@ -28,11 +28,11 @@ KEYED = {
     "robustness": ("robustness", tracking.config_hash),
 }
 #: Keys deliberately outside every computing stage's key: where output goes and how the run
-#: is done, not what is computed (:data:`stppc.tracking.NON_SEMANTIC_KEYS`). Written out here,
+#: is done, not what is computed (:data:`stppc.store.tracking.NON_SEMANTIC_KEYS`). Written out here,
 #: not imported: a key that leaves the hash must be added here on purpose.
 NOT_KEYED = {"out_dir", "force", "results_root", "progress",
              "force_size", "max_hours"}  # the size and wall-time guards: whether to start
-#: Keys of the check stage outside its key (:func:`stppc.gate.scenario_hash` keys the
+#: Keys of the check stage outside its key (:func:`stppc.analysis.gate.scenario_hash` keys the
 #: scenario the golden file holds): which golden file to read and whether to rewrite it.
 CHECK_NOT_KEYED = {"gate.golden", "gate.mode"}
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
@@ -124,7 +124,7 @@ def test_every_leaf_changes_the_stages_key(session, stage):
 
 
 def test_every_leaf_of_the_check_stage_changes_its_key_but_the_gates_own(session):
-    from stppc import gate
+    from stppc.analysis import gate
 
     base = _plain("check")
     k0 = gate.scenario_hash(base)
@@ -198,7 +198,7 @@ def test_the_figures_key_covers_its_parameters(session, tmp_path, monkeypatch):
     the point where it looks for its previous run."""
     from pipelines import figures
     from pipelines.common import plain
-    from stppc import stages
+    from stppc.stages import simulate as stages
 
     results = tmp_path / "results"
     stages.simulate_stage(_plain("config", ["solver.t_end=1", "solver.sample_dt=0.01"]),

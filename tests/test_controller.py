@@ -1,4 +1,4 @@
-"""Equation tests of stppc/controller.py (eqs. 2, 21, 22, 40, 41, 56, 57, 71, 72), derived
+"""Equation tests of stppc/model/controller.py (eqs. 2, 21, 22, 40, 41, 56, 57, 71, 72), derived
 independently of the implementation: closed forms written from the paper, the Lyapunov
 cancellations of the stability proof (eqs. 39 -> 42 -> 45, 55 -> 58, 70 -> 73) done in sympy
 with the implementation substituted, and the compiled engine's values at random states against
@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc import controller, engine
-from stppc.scenario import build_problem
+from stppc.config.scenario import build_problem
+from stppc.engine import kernel as engine
+from stppc.model import controller
 from tests.equation_support import (
     TIMES,
     VARIANTS,

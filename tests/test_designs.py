@@ -1,5 +1,5 @@
 """Shared suite of the saturation-handling designs: every design registered in
-:data:`stppc.layout.DESIGNS` (``controller=<name>``) runs each test below.
+:data:`stppc.engine.layout.DESIGNS` (``controller=<name>``) runs each test below.
 
 A new design is added to :data:`CASES` (its bad gain); the registry check fails until it is.
 Then: unsaturated tracking, bad input, batch = single runs (bit-identical, one kernel call
@@ -20,14 +20,15 @@ from conftest import compose_plain
 from stage_configs import compose_stage
 
 import pipelines.robustness  # noqa: F401  (registers robustness_schema)
-from stppc import awbs, comparison, lcppc
-from stppc import robustness as rob
-from stppc.engine import initial_state, observe_flat, rhs_flat
+from stppc.analysis import comparison
+from stppc.analysis import robustness as rob
+from stppc.config.scenario import build_problem, stack
+from stppc.designs import awbs, lcppc
+from stppc.engine.kernel import initial_state, observe_flat, rhs_flat
+from stppc.engine.layout import A_F0, DESIGNS, channel_names, n_channels, n_states
+from stppc.engine.simulate import run_rk4, run_solve_ivp
 from stppc.errors import ConfigError
-from stppc.layout import A_F0, DESIGNS, channel_names, n_channels, n_states
-from stppc.scenario import build_problem, stack
-from stppc.simulate import run_rk4, run_solve_ivp
-from stppc.stages import simulate_stage
+from stppc.stages.simulate import simulate_stage
 
 pytestmark = [pytest.mark.unit]
 
@@ -194,7 +195,7 @@ def test_lcppc_kernel_is_the_published_law():
     x = _state(p, np.random.default_rng(3))
     obs = observe_flat(t, x.ravel(), p.n_agents, *p.args(0))
     names = channel_names(p.order)
-    # the published law written out here, independently of stppc.lcppc: the exponential
+    # the published law written out here, independently of stppc.designs.lcppc: the exponential
     # performance function, the log transformation 2 artanh(xi), alpha_j = -k_j eps_j
     def rho_of(r0, rinf):
         return (r0 - rinf) * math.exp(-ctl["rho_decay"] * t) + rinf
@@ -289,7 +290,7 @@ def test_published_lambda_never_leaves_zero_so_awbs_is_stppc_with_fixed_bounds()
 def test_design_defaults_in_schema_match_the_controller_files():
     """The schema's defaults of the design keys are the values of conf/controller/*.yaml (a
     config built without the group file gets the same design)."""
-    from stppc.schema import ControllerConfig
+    from stppc.config.schema import ControllerConfig
 
     d = ControllerConfig()
     lc = design_cfg("lcppc")["controller"]

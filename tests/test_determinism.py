@@ -5,9 +5,9 @@ import hashlib
 
 import numpy as np
 
-from stppc import stages
-from stppc.scenario import build_problem, stack
-from stppc.simulate import run_rk4, trajectories_table
+from stppc.config.scenario import build_problem, stack
+from stppc.engine.simulate import run_rk4, trajectories_table
+from stppc.stages import simulate as stages
 
 
 def _digest(path):

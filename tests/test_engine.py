@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from stppc.scenario import build_problem, stack
-from stppc.simulate import run_rk4, run_solve_ivp
+from stppc.config.scenario import build_problem, stack
+from stppc.engine.simulate import run_rk4, run_solve_ivp
 
 pytestmark = [pytest.mark.cli]
 
@@ -156,7 +156,7 @@ def test_each_order_has_its_own_kernel_cache_index():
     their own directory, and creating them leaves numba's cache setting as it was."""
     import numba
 
-    from stppc.engine import rk4_chunk_kernels
+    from stppc.engine.kernel import rk4_chunk_kernels
 
     base = numba.config.CACHE_DIR
     assert base  # set by the package in a source checkout
@@ -173,7 +173,7 @@ def test_precompile_worker_runs_the_order_it_is_given(monkeypatch, paper_cfg):
     (it compiles or loads that order's kernel) and removes its config file."""
     import subprocess
 
-    from stppc import simulate
+    from stppc.engine import simulate
 
     started = []
     real = subprocess.Popen

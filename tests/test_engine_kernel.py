@@ -1,5 +1,5 @@
 """The optimised RK4 kernel (fused stage updates, hoisted time-only terms, inlined right-hand
-side) against a textbook RK4 loop over the public :func:`stppc.engine.closed_loop_rhs`: the
+side) against a textbook RK4 loop over the public :func:`stppc.engine.kernel.closed_loop_rhs`: the
 same arithmetic in the same order, so the trajectories must agree bit for bit."""
 
 import copy
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from numba import njit
 
-from stppc.engine import closed_loop_rhs, initial_state
-from stppc.layout import A_F0, n_channels
-from stppc.scenario import build_problem
-from stppc.simulate import run_rk4
+from stppc.config.scenario import build_problem
+from stppc.engine.kernel import closed_loop_rhs, initial_state
+from stppc.engine.layout import A_F0, n_channels
+from stppc.engine.simulate import run_rk4
 
 pytestmark = [pytest.mark.unit]
 

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from stppc import figures
+from stppc.viz import figures
 
 T = np.linspace(0.0, 2.0, 201)
 
@@ -158,8 +158,8 @@ def test_missing_agent_is_an_error():
 @pytest.mark.slow
 def test_figures_stage_draws_what_its_inputs_allow(tmp_path):
     from pipelines.figures import figures_stage
-    from stppc import store
     from stppc.errors import ConfigError
+    from stppc.store import commit as store
 
     res, out = tmp_path / "results", tmp_path / "figs"
     staging = store.Staging(res / "simulate", None)  # a committed run of synthetic tables
@@ -268,7 +268,7 @@ def test_fig_designs_rms_counts_and_a_design_that_never_completes():
 
 
 def _commit(run_dir, tables: dict, record: dict):
-    from stppc import store
+    from stppc.store import commit as store
 
     staging = store.Staging(run_dir, None)
     for name, df in tables.items():

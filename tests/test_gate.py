@@ -7,7 +7,8 @@ import subprocess
 import pytest
 
 from pipelines import check
-from stppc import comparison, gate, io
+from stppc.analysis import comparison, gate
+from stppc.store import io
 from tests.stage_configs import ROOT, compose_stage, run_module
 
 pytestmark = [pytest.mark.cli]
@@ -166,9 +167,9 @@ def test_golden_refuses_overrides_and_a_dirty_tree(monkeypatch):
 
 
 def test_dirty_sources_agrees_with_the_recorded_dirty_flag():
-    """dirty_sources sees at least what stppc.tracking.code_version flags (it also counts
+    """dirty_sources sees at least what stppc.store.tracking.code_version flags (it also counts
     untracked files)."""
-    from stppc import tracking
+    from stppc.store import tracking
 
     dirty = check.dirty_sources()
     if dirty is None:
@@ -196,7 +197,7 @@ def test_golden_writes_nothing_when_the_sources_change_meanwhile(tmp_path, monke
     matches no commit, so nothing is written."""
     import sys
 
-    states = iter([("c1", (), "f1"), ("c1", ("stppc/engine.py",), "f2")])
+    states = iter([("c1", (), "f1"), ("c1", ("stppc/engine/kernel.py",), "f2")])
     monkeypatch.setattr(check, "golden_refusal", lambda given: None)
     monkeypatch.setattr(check, "source_state", lambda: next(states))
     monkeypatch.setattr(gate, "make_golden", lambda cfg: {"metrics": [], "excluded": []})

@@ -1,12 +1,13 @@
-"""The scenario gate (stppc.gate_scenarios): the short scenarios beyond the paper one pass
-against their golden file, follow the tolerance rule of stppc.gate, and a changed gain drifts."""
+"""The scenario gate (stppc.analysis.gate_scenarios): the short scenarios beyond the paper one pass
+against their golden file, follow the tolerance rule of stppc.analysis.gate, and a changed gain drifts."""
 
 import copy
 import math
 
 import pytest
 
-from stppc import gate, gate_scenarios, io
+from stppc.analysis import gate, gate_scenarios
+from stppc.store import io
 from tests.stage_configs import ROOT, compose_stage
 
 GOLDEN = ROOT / "tests" / "golden" / "scenario_metrics.json"
@@ -65,9 +66,10 @@ def test_ten_percent_gain_change_drifts(check_cfg):
 
 def test_every_benchmark_design_is_gated(golden):
     """Each registered design is gated on the paper scenario (status, stop time and headline
-    metrics, stppc.gate) and in a short scenario it runs through (its equations over the
+    metrics, stppc.analysis.gate) and in a short scenario it runs through (its equations over the
     whole horizon)."""
-    from stppc import comparison, layout
+    from stppc.analysis import comparison
+    from stppc.engine import layout
 
     paper = io.read_json(ROOT / "tests" / "golden" / "paper_metrics.json")
     design_runs = {r.name: r.controller for r in comparison.design_runs(compose_stage("compare"))}

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from stppc import graph
+from stppc.model import graph
 
 pytestmark = [pytest.mark.unit]
 

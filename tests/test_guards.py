@@ -14,8 +14,10 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from pipelines import common, reproduce
-from stppc import preflight, store, tracking
+from stppc.engine import preflight
 from stppc.errors import ConfigError
+from stppc.store import commit as store
+from stppc.store import tracking
 
 pytestmark = [pytest.mark.unit]
 
@@ -201,7 +203,7 @@ def test_compare_errors_name_the_key_typed(tmp_path, capsys, args, key):
 
 
 def test_robustness_baseline_errors_name_the_key_typed():
-    from stppc import robustness
+    from stppc.analysis import robustness
 
     with initialize_config_dir(version_base="1.3", config_dir=common.CONF_DIR):
         import pipelines.robustness  # noqa: F401  (its schema)

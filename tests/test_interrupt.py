@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from stppc import store
+from stppc.store import commit as store
 
 pytestmark = [pytest.mark.cli, pytest.mark.faults]
 
@@ -355,8 +355,8 @@ def test_interrupted_outside_the_repository_and_before_any_stage(tmp_path):
 def test_a_long_run_without_a_bar_is_cut_into_short_kernel_calls(monkeypatch):
     """A signal is handled between two kernel calls: a run estimated at minutes is cut into
     calls of about a second even without a progress bar; a short run stays one call."""
-    from stppc import preflight, simulate
-    from stppc.scenario import build_problem
+    from stppc.config.scenario import build_problem
+    from stppc.engine import preflight, simulate
     from tests.conftest import compose_plain
 
     calls = {}

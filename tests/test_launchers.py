@@ -15,7 +15,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from stppc import catalog, io
+from stppc.store import catalog, io
 
 pytestmark = [pytest.mark.cli]
 

@@ -1,4 +1,4 @@
-"""Equation tests of stppc/leader.py (Section 4 leader y_0 = 1.5 sin(0.5 t), Assumption 1),
+"""Equation tests of stppc/model/leader.py (Section 4 leader y_0 = 1.5 sin(0.5 t), Assumption 1),
 derived independently of the implementation: derivatives of every order against sympy and
 finite differences, the harmonic identity, the bounds of Assumption 1, the array helper, and
 the leader as the compiled engine uses it (eq. 3)."""
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc import leader
+from stppc.model import leader
 from tests.equation_support import TIMES, engine_eval, module_values, random_state, variant
 
 pytestmark = [pytest.mark.unit]

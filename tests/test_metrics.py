@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from stppc import metrics
-from stppc.layout import channel_names
-from stppc.simulate import Result
+from stppc.analysis import metrics
+from stppc.engine.layout import channel_names
+from stppc.engine.simulate import Result
 
 pytestmark = [pytest.mark.unit]
 

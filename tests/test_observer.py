@@ -1,4 +1,4 @@
-"""Equation tests of stppc/observer.py (composite disturbance observer, eqs. 18-20 and the
+"""Equation tests of stppc/model/observer.py (composite disturbance observer, eqs. 18-20 and the
 error dynamics eq. 30), derived independently of the implementation: closed forms from the
 paper, the error dynamics in sympy with the implementation substituted, the exact exponential
 convergence at rate k_d for a constant disturbance, and the compiled engine's observer values
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc import observer
+from stppc.model import observer
 from tests.equation_support import (
     TIMES,
     VARIANTS,

@@ -2,7 +2,12 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc.performance import barrier_partials, barrier_transform, performance_bound, shift_function
+from stppc.model.performance import (
+    barrier_partials,
+    barrier_transform,
+    performance_bound,
+    shift_function,
+)
 
 pytestmark = [pytest.mark.unit]
 

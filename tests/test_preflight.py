@@ -8,7 +8,7 @@ from collections import namedtuple
 
 import pytest
 
-from stppc import preflight
+from stppc.engine import preflight
 from stppc.errors import ConfigError
 
 

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from stppc import progress
+from stppc.engine import progress
 
 pytestmark = [pytest.mark.unit]
 
@@ -60,8 +60,8 @@ def test_rk4_run_shows_a_bar_only_when_long_and_on_a_terminal(clean_env, monkeyp
 
     import numpy as np
 
-    from stppc import preflight, simulate
-    from stppc.scenario import build_problem
+    from stppc.config.scenario import build_problem
+    from stppc.engine import preflight, simulate
 
     cfg["solver"]["t_end"] = 2.0
     p = build_problem(cfg)

@@ -2,8 +2,8 @@
 built with ``make reproduce``'s driver (simulate, compare, a reduced ablate, a tiny
 robustness design, figures, report); then, at random (seeded, the seed printed), one table
 of one stage of the first set is swapped for the same table of the other config and every
-reader runs: the figures stage, the report stage, ``stppc.runs show/list/compare`` and
-``stppc.catalog``. None may exit 0 with the swapped data shown as valid. Picks repeat within
+reader runs: the figures stage, the report stage, ``stppc.store.runs show/list/compare`` and
+``stppc.store.catalog``. None may exit 0 with the swapped data shown as valid. Picks repeat within
 a time budget."""
 
 import json
@@ -63,11 +63,11 @@ def _readers(res: Path, build: Path, run_dir: Path, other_dir: Path):
                      "formats=[png]", "dpi=150"]),
         ("report", ["-m", "pipelines.report", f"results={res}", f"figures={fig_out}",
                     f"out={build / 'report.html'}"]),
-        ("runs show", ["-m", "stppc.runs", "show", str(run_dir)]),
-        ("runs list", ["-m", "stppc.runs", "list", "--root", str(res), "--json"]),
-        ("runs compare", ["-m", "stppc.runs", "compare", str(run_dir), str(other_dir),
+        ("runs show", ["-m", "stppc.store.runs", "show", str(run_dir)]),
+        ("runs list", ["-m", "stppc.store.runs", "list", "--root", str(res), "--json"]),
+        ("runs compare", ["-m", "stppc.store.runs", "compare", str(run_dir), str(other_dir),
                           "--root", str(res)]),
-        ("catalog", ["-m", "stppc.catalog", "--root", str(res),
+        ("catalog", ["-m", "stppc.store.catalog", "--root", str(res),
                      "--out", str(build / "catalog.parquet")]),
     ]
 

@@ -1,11 +1,11 @@
 """Every reader verifies: the figures and report stages, the report notebook's reads, the run
-tools (``stppc.runs show/list/compare``) and the catalog read another stage's output only
-through the store's verified-read path (:func:`stppc.store.verified_run`,
-:func:`stppc.store.read_table`). An input that does not verify is named with its file and
+tools (``stppc.store.runs show/list/compare``) and the catalog read another stage's output only
+through the store's verified-read path (:func:`stppc.store.commit.verified_run`,
+:func:`stppc.store.commit.read_table`). An input that does not verify is named with its file and
 why and the reader ends non-zero (the listing marks it); nothing is drawn or shown from it.
 
 The result sets here are small committed runs of synthetic tables (written through
-:class:`stppc.store.Staging`, as the stages write theirs), built once per module and copied
+:class:`stppc.store.commit.Staging`, as the stages write theirs), built once per module and copied
 per test that damages them."""
 
 import json
@@ -17,8 +17,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from stppc import catalog, runs, store, tracking
 from stppc.errors import ConfigError
+from stppc.store import catalog, runs, tracking
+from stppc.store import commit as store
 
 pytestmark = [pytest.mark.unit]
 

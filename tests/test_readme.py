@@ -517,7 +517,7 @@ def test_controller_T_p_changes_no_number():
     compare stage (baseline.T_p is the baseline's settling time)."""
     import copy
 
-    from stppc import comparison
+    from stppc.analysis import comparison
     from tests.stage_configs import compose_stage
 
     assert "`compare:controller.T_p=2.5` recomputes three stages and changes no number" in \

@@ -21,9 +21,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from stppc import ablation, catalog, comparison, io, metrics, stages, tracking
-from stppc.scenario import build_problem
-from stppc.simulate import run_rk4
+from stppc.analysis import ablation, comparison, metrics
+from stppc.config.scenario import build_problem
+from stppc.engine.simulate import run_rk4
+from stppc.stages import simulate as stages
+from stppc.store import catalog, io, tracking
 from tests.conftest import compose_plain
 from tests.stage_configs import compose_stage
 
@@ -120,7 +122,7 @@ def test_faults_are_recorded_and_do_not_stop_the_sweep(fault_sweep):
 
 def test_failed_sweep_aggregates_the_other_jobs_and_reports_the_failure(fault_sweep):
     sweep, _ = fault_sweep
-    p = _run("stppc.ablation", "aggregate", str(sweep))
+    p = _run("stppc.analysis.ablation", "aggregate", str(sweep))
     assert p.returncode == 0, p.stderr
     assert re.search(r"ablation: 4 jobs \(.*1 failed.*\)", p.stdout), p.stdout
     summary = io.read_parquet(sweep / ablation.SUMMARY_NAME)
@@ -221,7 +223,7 @@ def test_sweep_killed_while_writing_a_table_resumes_every_job_once(tmp_path):
 
 def test_cleanup_keeps_the_temporary_file_of_a_live_writer(tmp_path):
     """A second process cleaning a run directory never deletes a write in progress."""
-    code = ("import sys, time; from pathlib import Path; from stppc import io; "
+    code = ("import sys, time; from pathlib import Path; from stppc.store.commit import io; "
             "print(io._tmp_path(Path(sys.argv[1]) / 'x.parquet'), flush=True); time.sleep(60)")
     writer = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
                               stdout=subprocess.PIPE, text=True, env=_env())
@@ -295,7 +297,7 @@ def test_aggregation_refuses_a_damaged_job_by_name_and_writes_nothing(tmp_path):
     with pytest.raises(ablation.DamagedJobs, match=re.escape(str(bad))):
         ablation.aggregate(tmp_path)
     assert not (tmp_path / ablation.SUMMARY_NAME).exists()
-    p = _run("stppc.ablation", "aggregate", str(tmp_path))
+    p = _run("stppc.analysis.ablation", "aggregate", str(tmp_path))
     assert p.returncode == 1 and str(bad) in p.stderr and "nothing written" in p.stderr
     # rerunning the job recomputes exactly the damaged run; then the summary holds both
     assert not ablation.job_stage(compose_plain([*SHORT, "aux=off"]), tmp_path / "aux=off",

@@ -13,7 +13,9 @@ import pytest
 from pipelines import reproduce
 from pipelines.common import plain
 from pipelines.report import report_stage
-from stppc import bench, io, store
+from stppc.analysis import bench
+from stppc.store import commit as store
+from stppc.store import io
 from tests.stage_configs import commit_run
 
 
@@ -177,8 +179,8 @@ def test_report_says_paper_scenario_only_when_nothing_differs(tmp_path):
 def _designs_tables():
     """designs.parquet and robustness_designs.parquet of three designs (synthetic values):
     ``b`` stops singular on the paper scenario, ``c`` never completes across the design."""
-    from stppc.comparison import DESIGN_COLUMNS, DESIGN_METRICS
-    from stppc.robustness import design_fractions
+    from stppc.analysis.comparison import DESIGN_COLUMNS, DESIGN_METRICS
+    from stppc.analysis.robustness import design_fractions
 
     rows = []
     vals = {"a": {"completed": 1.0, "singularity_time": float("nan"), "t_last": 20.0,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from pipelines import reproduce
-from stppc import io, tracking
+from stppc.store import io, tracking
 
 pytestmark = [pytest.mark.cli]
 

@@ -1,4 +1,4 @@
-"""Tests of stppc.robustness and the robustness stage: ranges and design, configs of a design
+"""Tests of stppc.analysis.robustness and the robustness stage: ranges and design, configs of a design
 point, statistics (intervals, first-order index, sensitivity), calibration errors, and small
 end-to-end sweeps."""
 
@@ -10,10 +10,11 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from stppc import io, metrics, tracking
-from stppc import robustness as rob
-from stppc.claims import Thresholds
+from stppc.analysis import metrics
+from stppc.analysis import robustness as rob
+from stppc.analysis.claims import Thresholds
 from stppc.errors import ConfigError
+from stppc.store import io, tracking
 from tests.stage_configs import compose_stage, run_module
 
 pytestmark = [pytest.mark.cli]
@@ -314,7 +315,8 @@ def test_stage_writes_tables_and_reuses_a_finished_run(small_run):
 def test_stage_writes_the_design_points_listed_in_the_record(small_run, capsys):
     """robustness_design_points.parquet: one row per point (Sobol and default) and design,
     the rows robustness_designs.parquet counts; listed in the record's manifest."""
-    from stppc import runs, store
+    from stppc.store import commit as store
+    from stppc.store import runs
 
     _, out, rec = small_run
     pts = io.read_parquet(out / rob.DESIGN_POINTS_FILE)

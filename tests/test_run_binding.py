@@ -18,8 +18,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stppc import ablation, catalog, io, stages, store, tracking
+from stppc.analysis import ablation
 from stppc.errors import ConfigError
+from stppc.stages import simulate as stages
+from stppc.store import catalog, io, tracking
+from stppc.store import commit as store
 from tests.conftest import compose_plain
 
 pytestmark = [pytest.mark.unit]

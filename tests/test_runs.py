@@ -1,4 +1,4 @@
-"""``python -m stppc.runs``: list with filters, show a record, compare metrics with a tolerance."""
+"""``python -m stppc.store.runs``: list with filters, show a record, compare metrics with a tolerance."""
 
 import copy
 import json
@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stppc import io, runs, tracking
+from stppc.store import io, runs, tracking
 
 pytestmark = [pytest.mark.cli]
 
@@ -120,7 +120,7 @@ def test_compare_status_and_missing_metric_and_json(three_runs, capsys):
 
 def test_module_entry_point(three_runs):
     root, _ = three_runs
-    p = subprocess.run([sys.executable, "-m", "stppc.runs", "--root", str(root), "list"],
+    p = subprocess.run([sys.executable, "-m", "stppc.store.runs", "--root", str(root), "list"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
     assert p.returncode == 0 and "3 run(s)" in p.stdout
 
@@ -268,7 +268,7 @@ def test_sweep_command_of_the_catalog_doc_prints_its_table(cfg, tmp_path, monkey
     doc = (ROOT / "docs" / "CATALOG.md").read_text()
     m = re.search(r"```console\n\$ (python -m stppc\.runs list[^\n]*)\n(.*?)```", doc,
                   re.DOTALL)
-    assert m, "docs/CATALOG.md has no console example of `python -m stppc.runs list`"
+    assert m, "docs/CATALOG.md has no console example of `python -m stppc.store.runs list`"
     argv = shlex.split(m.group(1))[3:]
     documented = m.group(2).splitlines()
     sweep_line = next(ln for ln in documented if ln.startswith("sweep "))

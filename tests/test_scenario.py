@@ -5,8 +5,8 @@ import math
 
 import pytest
 
+from stppc.config.scenario import build_problem
 from stppc.errors import ConfigError
-from stppc.scenario import build_problem
 
 pytestmark = [pytest.mark.unit]
 

@@ -1,4 +1,4 @@
-"""The run store (:mod:`stppc.store`) case by case: what reuse verifies, what a damaged,
+"""The run store (:mod:`stppc.store.commit`) case by case: what reuse verifies, what a damaged,
 mixed, foreign or half-committed directory leads to, failed attempts, locks, containers and
 the checks of the output location. In-process and fast; the kill/full-disk/concurrency suite
 through the command lines is tests/test_store_faults.py."""
@@ -15,8 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from stppc import ablation, catalog, io, stages, store, tracking
+from stppc.analysis import ablation
 from stppc.errors import ConfigError
+from stppc.stages import simulate as stages
+from stppc.store import catalog, io, tracking
+from stppc.store import commit as store
 from tests.conftest import compose_plain
 
 pytestmark = [pytest.mark.cli, pytest.mark.faults]
@@ -299,14 +302,14 @@ def test_lock_names_its_holder_and_frees_on_exit(tmp_path):
     with store.lock(t, "a" * 64, "simulate") as me:
         held = store.holder(t)
         assert held == me and held.pid == os.getpid()
-        code = ("import sys; from stppc import store; "
+        code = ("import sys; from stppc.store.commit import commit as store; "
                 "store.lock(sys.argv[1], 'b' * 64, 'simulate').__enter__()")
         p = subprocess.run([sys.executable, "-c", code, str(t)], cwd=ROOT, capture_output=True,
                            text=True, timeout=60, check=False)
         assert p.returncode != 0 and "RunBusy" in p.stderr
         assert f"pid {os.getpid()}" in p.stderr and "aaaaaaaaaaaa" in p.stderr
         # the same config waits (here at most 0.3 s) instead of stopping at once
-        code_same = ("import sys; from stppc import store; "
+        code_same = ("import sys; from stppc.store.commit import commit as store; "
                      "store.lock(sys.argv[1], 'a' * 64, 'simulate', wait_s=0.3).__enter__()")
         q = subprocess.run([sys.executable, "-c", code_same, str(t)], cwd=ROOT,
                            capture_output=True, text=True, timeout=60, check=False)
@@ -363,7 +366,7 @@ def test_standalone_aggregate_exits_non_zero_on_a_truncated_job_table(sweep):
     before = (root / ablation.SUMMARY_NAME).read_bytes()
     m = root / "aux=on" / "metrics.parquet"
     m.write_bytes(m.read_bytes()[:200])
-    p = subprocess.run([sys.executable, "-m", "stppc.ablation", "aggregate", str(root)],
+    p = subprocess.run([sys.executable, "-m", "stppc.analysis.ablation", "aggregate", str(root)],
                        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
     assert p.returncode == 1 and str(m) in p.stderr and "recomputing" not in p.stderr
     assert (root / ablation.SUMMARY_NAME).read_bytes() == before

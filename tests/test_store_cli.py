@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from stppc import io, store
+from stppc.store import commit as store
+from stppc.store import io
 
 pytestmark = [pytest.mark.cli, pytest.mark.faults]
 

@@ -1,4 +1,4 @@
-"""Fault injection against the run store (:mod:`stppc.store`): every stage is killed with
+"""Fault injection against the run store (:mod:`stppc.store.commit`): every stage is killed with
 SIGKILL at every one of its write points (``STPPC_FAULT=kill@K``; every atomic file write and
 every commit rename is one), over a directory that already holds a good run of another
 config. After each kill the directory must still be that good run, whole and verifying (or
@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pytest
 
-from stppc import io, store, tracking
+from stppc.store import commit as store
+from stppc.store import io, tracking
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
@@ -318,7 +319,7 @@ def test_second_sweep_into_a_busy_sweep_directory_stops_and_loses_nothing(tmp_pa
         assert len(second.stderr.strip().splitlines()) == 1
     finally:
         assert first.wait(timeout=300) == 0, first.communicate()
-    from stppc import catalog
+    from stppc.store import catalog
 
     cat = catalog.load(sweep / "catalog.parquet")
     assert sorted(cat["cfg.saturation.u_max"]) == [18, 20]

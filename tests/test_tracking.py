@@ -8,8 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from stppc import io, stages, store, tracking
 from stppc.errors import ConfigError
+from stppc.stages import simulate as stages
+from stppc.store import commit as store
+from stppc.store import io, tracking
 
 
 def _short(cfg):
@@ -134,11 +136,11 @@ def test_headline_metrics_of_a_known_table():
 
 
 def test_headline_metrics_are_the_worst_follower_metrics_of_the_same_name(cfg):
-    """The record's headline numbers and stppc.metrics agree (name and value) on a short,
+    """The record's headline numbers and stppc.analysis.metrics agree (name and value) on a short,
     saturating paper run."""
-    from stppc import metrics
-    from stppc.scenario import build_problem
-    from stppc.simulate import run_rk4, trajectories_table
+    from stppc.analysis import metrics
+    from stppc.config.scenario import build_problem
+    from stppc.engine.simulate import run_rk4, trajectories_table
 
     cfg["solver"]["t_end"] = 4.0
     cfg["controller"]["T_b"] = 2.0
@@ -154,8 +156,8 @@ def test_headline_metrics_are_the_worst_follower_metrics_of_the_same_name(cfg):
 
 def test_fingerprint_covers_computing_code_only():
     files = tracking.fingerprint_files()
-    for computing in ("stppc/engine.py", "stppc/controller.py", "stppc/metrics.py",
-                      "stppc/claims.py", "pipelines/simulate.py"):
+    for computing in ("stppc/engine/kernel.py", "stppc/model/controller.py", "stppc/analysis/metrics.py",
+                      "stppc/analysis/claims.py", "pipelines/simulate.py"):
         assert computing in files
     for presenting in tracking.PRESENTATION_ONLY:
         assert presenting not in files

@@ -13,10 +13,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from stppc import graph
-from stppc.errors import ConfigError
-from stppc.layout import G_X0
-from stppc.scenario import (
+from stppc.config.scenario import (
     PAPER_INITIAL_STATES,
     build_graph,
     build_problem,
@@ -24,7 +21,10 @@ from stppc.scenario import (
     paper_bound_minimum,
     spread_initial_states,
 )
-from stppc.schema import FiguresConfig, ReportConfig, check_closed
+from stppc.config.schema import FiguresConfig, ReportConfig, check_closed
+from stppc.engine.layout import G_X0
+from stppc.errors import ConfigError
+from stppc.model import graph
 from tests.conftest import CONF, compose_plain
 
 pytestmark = [pytest.mark.unit]
@@ -72,7 +72,7 @@ def test_paper_form_bound_just_positive_builds(cfg):
 @pytest.mark.parametrize("f_0", [0.01, 0.2, 0.382, 0.5, 0.9, 1.0, 5.0])
 @pytest.mark.parametrize("f_inf", [0.05, 0.3])
 def test_paper_bound_minimum_matches_a_fine_grid(f_0, f_inf):
-    from stppc.performance import performance_bound
+    from stppc.model.performance import performance_bound
 
     t_b = 3.0
     t = np.linspace(0.0, t_b, 30001)

@@ -57,9 +57,9 @@ class Mutant:
     equivalent: str = ""  # the argument why no test can tell it apart; "" if not equivalent
 
 
-C, O, A, B = "stppc/controller.py", "stppc/observer.py", "stppc/auxiliary.py", "stppc/baseline.py"
-P, L, M, CL = "stppc/performance.py", "stppc/leader.py", "stppc/metrics.py", "stppc/claims.py"
-LC, AW, E = "stppc/lcppc.py", "stppc/awbs.py", "stppc/engine.py"
+C, O, A, B = "stppc/model/controller.py", "stppc/model/observer.py", "stppc/model/auxiliary.py", "stppc/designs/baseline.py"
+P, L, M, CL = "stppc/model/performance.py", "stppc/model/leader.py", "stppc/analysis/metrics.py", "stppc/analysis/claims.py"
+LC, AW, E = "stppc/designs/lcppc.py", "stppc/designs/awbs.py", "stppc/engine/kernel.py"
 
 MUTANTS = (
     # ---- controller (eqs. 2, 21, 22, 40, 41, 56, 57, 71, 72)

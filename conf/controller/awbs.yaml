@@ -1,7 +1,7 @@
 # Benchmark design (not the paper's): STPPC's backstepping, DSC filters, observer and adaptive
 # laws with FIXED bounds (no auxiliary system of eq. 9) and the anti-windup auxiliary system of
 # Chen, Ge and Ren (Automatica 2011) in the last coordinate, Q_n = x_n - w_{n,f} - lambda
-# (stppc.awbs). Parameters and their choice: reports/reconstruction.md, "Benchmark design awbs".
+# (stppc.designs.awbs). Parameters and their choice: reports/reconstruction.md, "Benchmark design awbs".
 defaults:
   - stppc
   - _self_

@@ -1,5 +1,5 @@
 # Benchmark design (not the paper's): the low-complexity prescribed performance controller of
-# Bechlioulis and Rovithakis (Automatica 2014; multi-agent form IEEE TAC 2017), stppc.lcppc.
+# Bechlioulis and Rovithakis (Automatica 2014; multi-agent form IEEE TAC 2017), stppc.designs.lcppc.
 # No approximator, no observer, no filter, no adaptive law, no shift function: exponential
 # bounds rho_j(t) = (rho_j,0 - rho_j,inf) exp(-l t) + rho_j,inf, alpha_j = -k_j ln((1+xi_j)/(1-xi_j)).
 # Parameters and their tuning rule: reports/reconstruction.md, "Benchmark design lcppc".

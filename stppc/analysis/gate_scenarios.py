@@ -1,6 +1,6 @@
 """Scenario gate: golden metrics of small scenarios the paper scenario does not exercise.
 
-The paper gate (:mod:`stppc.gate`) recomputes the compare stage with ``n = 2`` and the
+The paper gate (:mod:`stppc.analysis.gate`) recomputes the compare stage with ``n = 2`` and the
 default readings. Code on other branches (the intermediate virtual control of eq. (56) for
 ``n >= 3``, the baseline's prescribed-time bound derivative before ``T_p``, the alternative
 readings R3, R5, R6, R8, R9, R10, and the benchmark designs' equations where they run
@@ -9,8 +9,8 @@ run per scenario of :data:`SCENARIOS`.
 
 The golden file (``tests/golden/scenario_metrics.json``) is written by :func:`write_golden`
 (``make golden`` calls it after the paper file). Tolerances follow exactly the rule of
-:mod:`stppc.gate` (:func:`stppc.gate.tolerances`): per metric, ``delta_dt`` (the same RK4 run
-at half the step) and ``delta_ivp`` (``solve_ivp`` with :data:`stppc.gate.IVP`),
+:mod:`stppc.analysis.gate` (:func:`stppc.analysis.gate.tolerances`): per metric, ``delta_dt`` (the same RK4 run
+at half the step) and ``delta_ivp`` (``solve_ivp`` with :data:`stppc.analysis.gate.IVP`),
 ``abs_tol = max(SAFETY * max(delta_dt, delta_ivp), floor)``, ``rel_tol = REL_TOL``, and a metric
 whose sensitivity exceeds ``MAX_REL_SENSITIVITY |g|`` is excluded with its numbers.
 """
@@ -23,9 +23,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import comparison, gate, io, tracking
-from .scenario import build_problem, stack
-from .simulate import run_rk4, run_solve_ivp
+from ..config.scenario import build_problem, stack
+from ..engine.simulate import run_rk4, run_solve_ivp
+from ..store import io, tracking
+from . import comparison, gate
 
 T_END = 5.0
 SAMPLE_DT = 0.01
@@ -82,7 +83,7 @@ SCENARIOS = (
     Scenario("adaptive_form=sigma_inside", comparison.STPPC_RUN, "R10",
              {"controller.adaptive_form": "sigma_inside"}),
     # the benchmark designs where they run through the horizon (on the paper scenario, gated
-    # by stppc.gate, lcppc and the published awbs stop at a barrier within 2.5 s)
+    # by stppc.analysis.gate, lcppc and the published awbs stop at a barrier within 2.5 s)
     Scenario("lcppc_unsaturated", "design[lcppc]",
              "lcppc without limits: exponential bounds, transformed errors and the static "
              "feedback of every order", NO_LIMITS),
@@ -149,15 +150,15 @@ def compute(cfg: dict) -> pd.DataFrame:
 
 
 def make_golden(cfg: dict) -> dict:
-    """The golden record of the scenarios, with the tolerances of :mod:`stppc.gate`."""
+    """The golden record of the scenarios, with the tolerances of :mod:`stppc.analysis.gate`."""
     now = compute(cfg)
     half = _gated(_metrics(cfg, half_step=True))
     ivp = _gated(_metrics(cfg, ivp=True))
     entries, excluded = gate.tolerances(now, half, ivp,
                                         {"solver": {"sample_dt": SAMPLE_DT, "t_end": T_END}})
     return {
-        "about": "Golden metrics of the short scenarios of stppc.gate_scenarios; written by "
-                 "`make golden`. Tolerances: as stppc/gate.py, see tests/golden/README.md.",
+        "about": "Golden metrics of the short scenarios of stppc.analysis.gate_scenarios; written by "
+                 "`make golden`. Tolerances: as stppc/analysis/gate.py, see tests/golden/README.md.",
         "created": tracking.now_iso(),
         "code": tracking.code_version(),
         "config_hash": gate.scenario_hash(cfg),
@@ -174,7 +175,7 @@ def make_golden(cfg: dict) -> dict:
 
 def drift(golden: dict, table: pd.DataFrame) -> pd.DataFrame:
     """Compare recomputed scenario metrics (:func:`compute`) with the golden record; same
-    columns as :func:`stppc.gate.drift`."""
+    columns as :func:`stppc.analysis.gate.drift`."""
     rows = gate.drift_rows(golden["metrics"], table["value"], prefix="scenario ")
     return pd.DataFrame(rows, columns=["metric", "golden", "now", "tolerance", "delta", "ok"])
 

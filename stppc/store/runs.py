@@ -1,7 +1,7 @@
-"""Look at runs: ``python -m stppc.runs list | show RUN | compare RUN...``.
+"""Look at runs: ``python -m stppc.store.runs list | show RUN | compare RUN...``.
 
 ``RUN`` is a run directory or a prefix of a config hash. The commands build the catalog
-(:mod:`stppc.catalog`; columns in ``docs/CATALOG.md``) from the run records under ``results/``,
+(:mod:`stppc.store.catalog`; columns in ``docs/CATALOG.md``) from the run records under ``results/``,
 ``multirun/`` and ``outputs/``, or under ``--root DIR`` (repeatable), and write nothing:
 ``--save`` also writes it, to ``--catalog PATH`` (default ``results/catalog.parquet``, only
 for the default roots). Options go anywhere on the command line, before or after the command.
@@ -30,7 +30,7 @@ choose the group, those whose config holds what ``conf/aux/off.yaml`` sets
     marked ``!``. Then the config keys that differ. ``--changed``: only the rows that differ
     beyond the tolerance, one column per run (a value marked ``!`` where it differs).
 
-Every run is read through the store's verified-read path (:mod:`stppc.store`): a run whose
+Every run is read through the store's verified-read path (:mod:`stppc.store.commit`): a run whose
 record or files do not verify is listed with status ``damaged`` and the reason (and none of
 its numbers); ``show`` and ``compare`` of such a run, or of a record that cannot be read,
 print one line naming the file and exit 1. A ``--catalog`` file that is damaged or not a
@@ -58,7 +58,7 @@ EXIT_NOT_FOUND = 2
 EXIT_DAMAGED = 1
 #: Record fields compared next to the headline metrics.
 OUTCOME = ("status", "singularity_time", "singularity_agent")
-#: The headline metrics of a run record (:func:`stppc.tracking.headline_metrics`), in the
+#: The headline metrics of a run record (:func:`stppc.store.tracking.headline_metrics`), in the
 #: order the sweep listing shows them.
 HEADLINE = ("max_abs_zeta_after_T_b", "max_tracking_error_after_T_b", "min_margin_after_T_a",
             "sat_fraction", "peak_abs_u", "t_last")
@@ -82,7 +82,7 @@ class RunUnverified(RuntimeError):
 # ------------------------------------------------------------------------------ catalog access
 
 def load_catalog(roots=None, path=None, save: bool = False) -> pd.DataFrame:
-    """The catalog of ``roots`` (default: :data:`stppc.catalog.DEFAULT_ROOTS`), built from
+    """The catalog of ``roots`` (default: :data:`stppc.store.catalog.DEFAULT_ROOTS`), built from
     the run records. Written to ``path`` only with ``save`` (default path: the shared
     ``results/catalog.parquet``, only for the default roots: a catalog of some directories
     must not replace it). An existing catalog at that path still saves rereading the
@@ -132,7 +132,7 @@ def resolve(df: pd.DataFrame, run: str) -> pd.Series:
 
 def row_of(run_dir) -> dict:
     """The catalog row of one run directory, read through the store's verified-read path: a
-    run that does not verify gets a ``damaged`` row (:func:`stppc.catalog.damaged_row`); a
+    run that does not verify gets a ``damaged`` row (:func:`stppc.store.catalog.damaged_row`); a
     record that cannot be read at all raises :class:`RunUnverified` naming it."""
     d = Path(run_dir).resolve()
     rp = d / tracking.RECORD_NAME
@@ -226,7 +226,7 @@ class Key:
 def key_of(df: pd.DataFrame, name: str) -> Key:
     """Resolve a user key (module doc): a column, an alias (``job.num``), ``cfg.<key>``,
     ``metric.<key>``, ``override.<key>``, or a config group."""
-    from .config import CONF_DIR
+    from ..config.loader import CONF_DIR
 
     name = name.strip()
     for c in (name, catalog.ALIASES.get(name), LABELS.get(name), f"cfg.{name}",
@@ -249,9 +249,9 @@ def column_for(df: pd.DataFrame, key: str) -> str:
 
 def group_choice(df: pd.DataFrame, group: str) -> pd.Series:
     """The option of config group ``group`` of each row: the override the run was launched
-    with, else the one option whose values (:func:`stppc.config.group_options`) the run's
+    with, else the one option whose values (:func:`stppc.config.loader.group_options`) the run's
     config holds (None if none or several do)."""
-    from .config import group_options
+    from ..config.loader import group_options
 
     col = f"override.{group}"
     given = df[col] if col in df.columns else pd.Series([None] * len(df), index=df.index)
@@ -388,7 +388,7 @@ def swept_keys(df: pd.DataFrame, present_only: bool = False) -> list[str]:
 def varying_config(df: pd.DataFrame, limit: int = 6, covered=()) -> list[str]:
     """Config columns whose value differs between the rows that have the key, but those
     ``covered`` (keys an override or group choice already shows)."""
-    from .config import CONF_DIR, group_options
+    from ..config.loader import CONF_DIR, group_options
 
     skip = {f"cfg.{k}" for k in covered}
     for k in covered:
@@ -487,7 +487,7 @@ def cmd_list(args, df: pd.DataFrame) -> int:
 
 
 def cmd_show(args, df: pd.DataFrame) -> int:
-    from . import store
+    from . import commit as store
 
     r = resolve(df, args.run)
     if _damaged(r):
@@ -707,7 +707,7 @@ def parser() -> argparse.ArgumentParser:
     and ``list --root DIR`` are the same); values given before it get their own destinations
     and are merged by :func:`parse` (argparse would let the command's defaults overwrite
     them)."""
-    ap = argparse.ArgumentParser(prog="python -m stppc.runs",
+    ap = argparse.ArgumentParser(prog="python -m stppc.store.runs",
                                  description=__doc__.split("\n\n")[0], epilog=__doc__.split(
                                      "\n\n", 1)[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

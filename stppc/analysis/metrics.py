@@ -1,7 +1,7 @@
 """Figure metrics of one closed-loop run, as a tidy table.
 
 Every metric is a number computed from the sampled trajectories of a
-:class:`~stppc.simulate.Result` (nothing is read from files). The table has the columns
+:class:`~stppc.engine.simulate.Result` (nothing is read from files). The table has the columns
 ``run, controller, variant, agent, metric, value, unit``; ``agent = 0`` holds run-level metrics,
 ``agent = 1..N`` the per-follower ones.
 
@@ -73,7 +73,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from .simulate import Result
+from ..engine.simulate import Result
 
 COLUMNS = ["run", "controller", "variant", "agent", "metric", "value", "unit"]
 STATUS_CODES = {"ok": 0, "singular": 1, "diverged": 2}

@@ -1,5 +1,5 @@
 """The run catalog: one row per run directory, rebuilt by scanning for ``run.json`` (an I/O
-module, like :mod:`stppc.io` and :mod:`stppc.tracking`). A run directory that holds no
+module, like :mod:`stppc.store.io` and :mod:`stppc.store.tracking`). A run directory that holds no
 committed run because every attempt failed is listed with its latest failed attempt.
 
 Parallel jobs never write a shared file: each job writes only its own run directory, and the
@@ -15,7 +15,7 @@ command-line overrides as typed as ``override.<key>`` (text), package versions a
 sweep together, by job number; the sweeps and single runs by start time. Records and
 catalogs of older versions are read too (:func:`upgrade`).
 
-``python -m stppc.catalog [--root DIR ...] [--out PATH]`` rebuilds ``results/catalog.parquet``
+``python -m stppc.store.catalog [--root DIR ...] [--out PATH]`` rebuilds ``results/catalog.parquet``
 from ``results/``, ``multirun/`` and ``outputs/``.
 """
 
@@ -30,7 +30,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import io, progress, tracking
+from ..engine import progress
+from . import io, tracking
 
 CATALOG_PATH = Path("results") / "catalog.parquet"
 DEFAULT_ROOTS = ("results", "multirun", "outputs")
@@ -42,7 +43,7 @@ BASE_COLUMNS = ["run_dir", "stage", "status", "singularity_time", "singularity_a
                 "git_dirty", "package_version", "code_fingerprint", "host", "start", "end",
                 "wall_time_s", "n_samples", "error", "record_mtime_ns", "record_size"]
 PREFIXES = ("metric.", "cfg.", "override.", "pkg.", "env.")
-#: Other names of columns, accepted wherever a column is named (``python -m stppc.runs``):
+#: Other names of columns, accepted wherever a column is named (``python -m stppc.store.runs``):
 #: the record's own dotted names (``job.num`` is the catalog's ``job_num``).
 ALIASES = {"job.num": "job_num", "job.name": "job_name", "job.id": "job_id",
            "job.launcher": "launcher", "job.sweep_dir": "sweep_dir",
@@ -69,8 +70,8 @@ def record_dirs(roots) -> list[Path]:
 def record_files(roots) -> list[tuple[Path, Path]]:
     """``(run_dir, record)`` of every run below ``roots``: its ``run.json``, or, for a run
     directory that was never committed because every attempt failed, the latest failed
-    attempt's record in its sidecar (:func:`stppc.store.attempts`)."""
-    from . import store
+    attempt's record in its sidecar (:func:`stppc.store.commit.attempts`)."""
+    from . import commit as store
 
     out = [(d, d / tracking.RECORD_NAME) for d in record_dirs(roots)]
     for root in [roots] if isinstance(roots, (str, Path)) else roots:
@@ -196,17 +197,17 @@ IDENTITY = ("stage", "job_num", "job_name", "job_id", "launcher", "sweep_dir")
 
 def legacy(rec: dict) -> bool:
     """Whether a record was written by an older version, without a seal or checksums: it is
-    read as recorded (``python -m stppc.runs show`` says it is unverified); every record the
+    read as recorded (``python -m stppc.store.runs show`` says it is unverified); every record the
     store commits now is sealed, and an edit of one shows."""
     return "record_sha256" not in rec
 
 
 def damage_of(run_dir: Path, record_path: Path, rec: dict) -> str | None:
     """Why the run of ``record_path`` does not verify (naming the file), or None: a committed
-    run through the store's verified-read path (:func:`stppc.store.run_state`: seal, every
+    run through the store's verified-read path (:func:`stppc.store.commit.run_state`: seal, every
     file's sha256, no unlisted file, each child); a failed attempt's record (no files) by its
     seal."""
-    from . import store
+    from . import commit as store
 
     if legacy(rec):  # nothing to check it against: read as recorded (see :func:`legacy`)
         return None
@@ -403,7 +404,7 @@ def load(path=CATALOG_PATH) -> pd.DataFrame:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m stppc.catalog", description=__doc__.split(
+    ap = argparse.ArgumentParser(prog="python -m stppc.store.catalog", description=__doc__.split(
         "\n\n")[0])
     ap.add_argument("--root", action="append", help="directory to scan (repeatable; default: "
                     + ", ".join(DEFAULT_ROOTS) + ")")

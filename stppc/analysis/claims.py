@@ -1,5 +1,5 @@
 """The claim ledger: the seven claims Section 4 of the paper makes about its results, each a
-function of the metrics (:mod:`stppc.metrics`) with an explicit threshold and a computed
+function of the metrics (:mod:`stppc.analysis.metrics`) with an explicit threshold and a computed
 verdict.
 
 Verdicts
@@ -10,7 +10,7 @@ Verdicts
     the test passes, but it depends on something the paper does not fix: either the claim is
     about an object stppc had to invent (the baseline stand-in of ref. [30], assumption A15),
     or the test fails when one reading of a garbled equation is replaced by its documented
-    alternative (the comparison runs every alternative of :data:`stppc.comparison.VARIANTS`
+    alternative (the comparison runs every alternative of :data:`stppc.analysis.comparison.VARIANTS`
     with role ``reading``); the ``assumptions`` column then names exactly those ids;
 ``reproduced``
     the test passes and passes under every alternative reading; ``assumptions`` then lists

@@ -11,12 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import graph as graphmod
-from .auxiliary import AUX_TOP_READINGS
-from .awbs import LAMBDA_FORMS
-from .controller import ADAPTIVE_FORMS, THETA_PLACEMENTS
-from .errors import ConfigError
-from .layout import (
+from ..designs.awbs import LAMBDA_FORMS
+from ..engine.layout import (
     A_BETA,
     A_F0,
     A_FINF,
@@ -70,9 +66,13 @@ from .layout import (
     S_TB,
     S_TP,
 )
-from .observer import OBSERVER_BASES
-from .performance import F_FORMS
-from .plant import DIST_FIELDS, DIST_KINDS, pendulum_coefficients
+from ..errors import ConfigError
+from ..model import graph as graphmod
+from ..model.auxiliary import AUX_TOP_READINGS
+from ..model.controller import ADAPTIVE_FORMS, THETA_PLACEMENTS
+from ..model.observer import OBSERVER_BASES
+from ..model.performance import F_FORMS
+from ..model.plant import DIST_FIELDS, DIST_KINDS, pendulum_coefficients
 
 SOLVERS = ("rk4", "solve_ivp")
 IVP_METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
@@ -187,7 +187,7 @@ def build_graph(topo: dict) -> graphmod.Graph:
     self-loops, each pair once, weight > 0) and ``pins``. ``kind=ring`` (leader -> 1 -> 2 ->
     ... -> N -> 1) and ``kind=chain_chords`` (leader -> 1 -> ... -> N) are generated for
     ``n_agents`` followers, plus ``n_chords`` random chords drawn with ``seed``
-    (:func:`stppc.graph.generated`). Every graph must have a directed spanning tree rooted at
+    (:func:`stppc.model.graph.generated`). Every graph must have a directed spanning tree rooted at
     the leader (Section 2.1, Lemma 1)."""
     kind = _choice("topology.kind", topo.get("kind", "edges"), TOPOLOGIES)
     n_agents = topo.get("n_agents")
@@ -455,7 +455,7 @@ def _levels(key, value, n_agents, order, **kw):
 
 
 def _lcppc_arrays(ctl, N, order, f0, finf, gains, scen) -> None:
-    """Validate the lcppc keys (:mod:`stppc.lcppc`) and set its kernel arrays.
+    """Validate the lcppc keys (:mod:`stppc.designs.lcppc`) and set its kernel arrays.
 
     ``k`` (n gains k_j > 0), ``rho_0`` and ``rho_inf`` (levels j = 2..n, rho_j,0 > rho_j,inf >
     0; level 1 is F_0 > F_inf), ``rho_decay`` (l > 0, every level). lcppc has no observer, no
@@ -482,7 +482,7 @@ def _lcppc_arrays(ctl, N, order, f0, finf, gains, scen) -> None:
 
 
 def _awbs_arrays(ctl, scen, flags) -> None:
-    """Validate the awbs keys (:mod:`stppc.awbs`) and set its kernel arrays: ``c_lambda`` >
+    """Validate the awbs keys (:mod:`stppc.designs.awbs`) and set its kernel arrays: ``c_lambda`` >
     1/2 (Chen-Ge-Ren's condition, which makes lambda lambda' < 0 outside the ball), ``mu`` > 0
     and ``lambda_form``; the bounds are fixed (``aux`` false)."""
     _require_off(ctl, "awbs", ("aux",),

@@ -1,4 +1,4 @@
-"""Python front of the engine: run a :class:`~stppc.scenario.Problem` with the batched RK4
+"""Python front of the engine: run a :class:`~stppc.config.scenario.Problem` with the batched RK4
 kernel or with the ``solve_ivp`` reference path, and tidy the result into a table."""
 
 from __future__ import annotations
@@ -11,9 +11,10 @@ import pandas as pd
 from numba import get_num_threads
 from scipy.integrate import solve_ivp
 
+from ..config.scenario import Problem
 from . import preflight
 from . import progress as progress_bars
-from .engine import initial_state, observe_flat, rhs_flat, rk4_chunk_kernels
+from .kernel import initial_state, observe_flat, rhs_flat, rk4_chunk_kernels
 from .layout import (
     NST,
     ST_AGENT,
@@ -25,7 +26,6 @@ from .layout import (
     n_channels,
     n_states,
 )
-from .scenario import Problem
 
 
 @dataclass
@@ -79,9 +79,9 @@ def run_rk4(problem: Problem, parallel: bool = True, progress: bool | None = Non
     parallel : bool
         Members in parallel (numba prange) or on one thread.
     progress : bool or None
-        Show a progress bar of the steps; only ever on a terminal (:mod:`stppc.progress`).
+        Show a progress bar of the steps; only ever on a terminal (:mod:`stppc.engine.progress`).
         None: for a single run (batch of one) whose estimated integration time
-        (:func:`stppc.preflight.from_counts`) exceeds :data:`stppc.preflight.PROGRESS_AFTER_S`.
+        (:func:`stppc.engine.preflight.from_counts`) exceeds :data:`stppc.engine.preflight.PROGRESS_AFTER_S`.
     chunk_steps : int or None
         Steps per kernel call. None: one call, or chunks of about :data:`CHUNK_SECONDS` when
         a bar is shown, or of about :data:`STOP_CHUNK_SECONDS` for a longer run without one
@@ -215,7 +215,7 @@ class Precompile:
 
 def order_kernels_cached(n: int) -> bool:
     """Whether the parallel RK4 kernel of order ``n`` is in numba's cache directory (by its
-    index file, :func:`stppc.engine.order_cache_dir`)."""
+    index file, :func:`stppc.engine.kernel.order_cache_dir`)."""
     from pathlib import Path
 
     import numba
@@ -229,7 +229,7 @@ def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
     ``skip``, and not already cached) that compiles its RK4 kernel by running the first config
     of that order (pass short runs). numba compiles on one core, so a check that needs the n = 2
     and n = 3 kernels compiles both at once instead of one after the other; each order has its
-    own cache index (:func:`stppc.engine.order_cache_dir`), so the workers cannot overwrite
+    own cache index (:func:`stppc.engine.kernel.order_cache_dir`), so the workers cannot overwrite
     each other's entries."""
     import json
     import os
@@ -242,7 +242,7 @@ def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
     for c in cfgs:
         first.setdefault(int(c["plant"].get("order", 2)), c)
     procs = []
-    pkg_parent = str(Path(__file__).parent.parent)
+    pkg_parent = str(Path(__file__).parent.parent.parent)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         filter(None, [pkg_parent, os.environ.get("PYTHONPATH")])), "STPPC_PROGRESS": "0"}
     for n, c in first.items():
@@ -252,8 +252,8 @@ def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
         with os.fdopen(fd, "w") as f:
             json.dump(c, f)
         code = ("import json, os, sys\n"
-                "from stppc.scenario import build_problem\n"
-                "from stppc.simulate import run_rk4\n"
+                "from stppc.config.scenario import build_problem\n"
+                "from stppc.engine.simulate import run_rk4\n"
                 f"p = {path!r}\n"
                 "cfg = json.load(open(p))\nos.unlink(p)\n"
                 "run_rk4(build_problem(cfg), progress=False)\n")

@@ -16,14 +16,14 @@ The size refusals are overridden by ``force_size=true`` (the time limit also by 
 ``max_hours``); an unwritable location is not (the run would fail at its first write anyway).
 
 Calibration (this machine: 2 shared cores, 23 GB, numba 0.68, pandas 3.1, pyarrow 26; the
-simulate stage's work: :func:`stppc.simulate.run_rk4` serial, the trajectories table,
-:func:`stppc.io.write_parquet`, the headline metrics; ring graphs of N = 3 ... 1000 agents,
+simulate stage's work: :func:`stppc.engine.simulate.run_rk4` serial, the trajectories table,
+:func:`stppc.store.io.write_parquet`, the headline metrics; ring graphs of N = 3 ... 1000 agents,
 order n = 2, outputs of 14 MB ... 1.4 GB):
 
 * memory: the peak RSS (``ru_maxrss``) grows by 2.27 ... 2.34 times the kernel's output
   array (n_samples, N, 13 + 8n) float64 for outputs of 0.46 ... 1.4 GB (1.0 the array, 1.09
   the table, which pandas copies into its own column blocks, 0.2 ... 0.26 the parquet
-  conversion and writer buffers), 2.26 through :func:`stppc.stages.simulate_stage` itself
+  conversion and writer buffers), 2.26 through :func:`stppc.stages.simulate.simulate_stage` itself
   (N = 1000, 1.4 GB output, 3.4 GB peak RSS of the process), plus a few tens of MB fixed
   (pyarrow's pools): small runs are dominated by that part (5.9x of the paper run's 14 MB).
   :data:`MEMORY_FACTOR` rounds the factor up by about 10 %.
@@ -53,7 +53,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .layout import NBLK, NSC
 
 #: Peak memory of a run over the bytes of its kernel output array (measured 2.27 ... 2.34
@@ -225,7 +225,7 @@ def from_counts(steps: int, samples: int, agents: int, order: int, n_runs: int =
 
 def _solver_counts(sol: dict) -> tuple[str, int, int]:
     """Solver name, steps and samples per run of the ``solver`` section, computed as
-    ``stppc.simulate._steps`` does (without building the problem)."""
+    ``stppc.engine.simulate._steps`` does (without building the problem)."""
     name = sol.get("name", "rk4")
     name = name if name in ("rk4", "solve_ivp") else "rk4"  # a bad name is refused later
     dt = _number("solver.dt", sol.get("dt"))

@@ -5,7 +5,7 @@ Every equation lives in its part module (performance, plant, leader, auxiliary, 
 controller, baseline, and the benchmark designs lcppc and awbs); :func:`closed_loop_rhs` only
 wires them together for all agents.
 
-Designs. The registry :data:`stppc.layout.CONTROLLERS` maps ``controller.name`` to the value of
+Designs. The registry :data:`stppc.engine.layout.CONTROLLERS` maps ``controller.name`` to the value of
 ``flags[F_CTRL]``, so one compiled kernel runs every design and a batch may mix them. In
 :func:`_rhs` each agent's controls and controller-state rates are one ``if ctrl == ...`` block
 per design family: lcppc, and the STPPC backstepping shared by stppc, ptftc (+ predefined-time
@@ -46,7 +46,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit, prange
 
-from . import auxiliary, awbs, baseline, controller, lcppc, leader, observer, performance, plant
+from ..designs import awbs, baseline, lcppc
+from ..model import auxiliary, controller, leader, observer, performance, plant
 from .layout import (
     A_BETA,
     A_F0,
@@ -161,7 +162,7 @@ TIME_TERMS_PER_STEP = 2
 @njit(inline='always', **KERNEL_OPTIONS)
 def _bound(t, f_0, f_inf, ctrl, t_b, f_form, a_f, t_p, kappa, rho_l):
     """Level-1 bound F(t), F'(t) of the design ``ctrl``: eq. (5) (form ``f_form``) for STPPC
-    and awbs, the exponential rho_1 of lcppc (:func:`stppc.lcppc.performance_function`, rate
+    and awbs, the exponential rho_1 of lcppc (:func:`stppc.designs.lcppc.performance_function`, rate
     ``rho_l``), the prescribed-time bound of the ref. [30] stand-in otherwise. Scalar
     arguments only (see :func:`_rhs`)."""
     if ctrl == C_STPPC or ctrl == C_AWBS:
@@ -284,7 +285,7 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
             F, Fd = _bound(t, agent[i, A_F0], agent[i, A_FINF], ctrl, scen[S_TB],
                            flags[F_FFORM], scen[S_AF], t_p, scen[S_KAPPA], scen[S_RHOL])
         if ctrl == C_LCPPC:
-            # ---- design lcppc (stppc.lcppc): e_1 = zeta, rho_1 = F; per level the normalized
+            # ---- design lcppc (stppc.designs.lcppc): e_1 = zeta, rho_1 = F; per level the normalized
             # and transformed errors and alpha_j = -k_j eps_j; Q_j records e_j, s eps_1
             p_l = F
             p_u = F
@@ -387,7 +388,7 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
                     dX[i, iU + j] = 0.0
                 dX[i, iLt] = 0.0
                 dX[i, iUt] = 0.0
-                if awbs_on:  # awbs: lambda of Chen-Ge-Ren (stppc.awbs), Delta u = u - v
+                if awbs_on:  # awbs: lambda of Chen-Ge-Ren (stppc.designs.awbs), Delta u = u - v
                     z_n = Y[ys, i, n - 1] - Y[ys, i, iw + n - 2]  # uncompensated x_n - w_{n,f}
                     dX[i, iU + n - 1] = compensator_rate(Y[ys, i, iU + n - 1], z_n, u - v,
                                                          c_lam, mu, lam_form)
@@ -498,13 +499,13 @@ def closed_loop_rhs(t, X, dX, obs, want_obs, gains, agent, scen, flags, dist,
     ----------
     t : float
     X : ndarray (N, 6n+1)
-        States of all agents (layout :func:`stppc.layout.state_slices`).
+        States of all agents (layout :func:`stppc.engine.layout.state_slices`).
     dX : ndarray (N, 6n+1)
         Output: time derivatives.
     obs : ndarray (N, C)
-        Output (when ``want_obs``): observation channels (:func:`stppc.layout.channel_names`).
+        Output (when ``want_obs``): observation channels (:func:`stppc.engine.layout.channel_names`).
     gains, agent, scen, flags, dist : ndarray
-        Parameters of this set (see :mod:`stppc.layout`).
+        Parameters of this set (see :mod:`stppc.engine.layout`).
     indptr, indices, weights, pins : ndarray
         CSR adjacency A and leader pins b.
     scratch : ndarray (4, n)
@@ -740,7 +741,7 @@ def order_cache_dir(n: int):
     numba files the compiled versions of one function in one index (by source file, name and
     line) and names a new version's data file by the next free number it sees in that index.
     Two processes compiling two orders' kernels at the same time (a sweep over plants, or
-    :func:`stppc.simulate.precompile_orders`) would both see an empty index, both write
+    :func:`stppc.engine.simulate.precompile_orders`) would both see an empty index, both write
     ``...1.nbc``, and leave an index that points one order at the other order's machine code.
     One directory per order gives each order its own index, so that cannot happen; processes
     compiling the same order store the same version under the same name. Without a cache

@@ -4,7 +4,7 @@ and compared on every ``make check`` and in the test suite.
 The golden file (``tests/golden/paper_metrics.json``, rewritten only by ``make golden``) holds
 
 * the status of the two main runs and of the benchmark designs' runs on the paper scenario
-  (:func:`stppc.comparison.design_runs`: lcppc, awbs and its linear reading), and the seven
+  (:func:`stppc.analysis.comparison.design_runs`: lcppc, awbs and its linear reading), and the seven
   claim verdicts (compared exactly);
 * each claim's ``measured_value`` and ``threshold_value`` (``claim_values``: recorded, so a
   verdict's margin is visible in the file's diff; the verdicts are what is compared);
@@ -14,7 +14,7 @@ The golden file (``tests/golden/paper_metrics.json``, rewritten only by ``make g
   were chosen from.
 
 The tolerance rule and the comparison are :func:`tolerances` and :func:`drift_rows`, shared
-with the scenario gate (:mod:`stppc.gate_scenarios`).
+with the scenario gate (:mod:`stppc.analysis.gate_scenarios`).
 
 Tolerance of one metric with golden value ``g`` (``make golden``, :func:`make_golden`):
 
@@ -45,9 +45,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import comparison, io, tracking
-from .scenario import build_problem, stack
-from .simulate import run_rk4, run_solve_ivp
+from ..config.scenario import build_problem, stack
+from ..engine.simulate import run_rk4, run_solve_ivp
+from ..store import io, tracking
+from . import comparison
 
 SAFETY = 2.0
 REL_TOL = 1e-6
@@ -68,7 +69,7 @@ GOLDEN_METRICS = {
                               "sat_start_1", "control_energy"),
 }
 MAIN_RUNS = (comparison.STPPC_RUN, comparison.BASELINE_RUN)
-#: Gated metrics of every benchmark design run (:func:`stppc.comparison.design_runs`) on the
+#: Gated metrics of every benchmark design run (:func:`stppc.analysis.comparison.design_runs`) on the
 #: paper scenario: the per-follower sources of ``designs.parquet``'s headline metrics, and
 #: where and when a run stopped.
 DESIGN_METRICS = ("status_code", "event_time", "singularity_agent", "t_last",
@@ -202,7 +203,7 @@ def make_golden(cfg: dict) -> dict:
     entries, excluded = tolerances(now, half, ivp, cfg)
     return {
         "about": "Golden metrics of the paper scenario; rewritten only by `make golden`. "
-                 "Tolerances: see stppc/gate.py and tests/golden/README.md.",
+                 "Tolerances: see stppc/analysis/gate.py and tests/golden/README.md.",
         "created": tracking.now_iso(),
         "code": tracking.code_version(),
         "config_hash": scenario_hash(cfg),

@@ -1,12 +1,12 @@
-"""Benchmarks of the engine (``make bench`` = ``python -m stppc.bench``).
+"""Benchmarks of the engine (``make bench`` = ``python -m stppc.analysis.bench``).
 
 Every figure is measured in this process and, where a target asks for one, set against a
 reference measured in the same process:
 
 * ``paper_run``: one 20 s paper run (N = 3, n = 2, RK4 dt = 1 ms, sampled every 1 ms) with
-  :func:`stppc.simulate.run_rk4` after JIT warm-up, against ``scipy.integrate.solve_ivp``
+  :func:`stppc.engine.simulate.run_rk4` after JIT warm-up, against ``scipy.integrate.solve_ivp``
   (LSODA, rtol 1e-8, atol 1e-10, same t_eval) on the same compiled right-hand side; also the
-  project's full reference path (:func:`stppc.simulate.run_solve_ivp`: barrier event and output
+  project's full reference path (:func:`stppc.engine.simulate.run_solve_ivp`: barrier event and output
   channels) and the ``parallel=True`` kernel on a batch of one.
 * ``batch``: runs per minute of batches of 1, 16, 256, 4096 paper runs (parameters varied,
   output decimated) on one and on two numba threads, against the single serial run.
@@ -47,10 +47,10 @@ import pandas as pd
 from numba import njit
 from numba.core.registry import CPUDispatcher
 
-from . import engine
-from .layout import A_UMAX, G_C, NST, n_channels, n_states
-from .scenario import Problem, build_problem
-from .simulate import run_rk4
+from ..config.scenario import Problem, build_problem
+from ..engine import kernel as engine
+from ..engine.layout import A_UMAX, G_C, NST, n_channels, n_states
+from ..engine.simulate import run_rk4
 
 COLUMNS = ["case", "parameter", "setting", "value", "unit", "reference", "reference_value",
            "ratio", "B", "threads", "N", "n"]
@@ -234,7 +234,7 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     """Paper run with RK4 against solve_ivp/LSODA on the same right-hand side."""
     from scipy.integrate import solve_ivp
 
-    from .simulate import run_solve_ivp
+    from ..engine.simulate import run_solve_ivp
 
     c = copy.deepcopy(cfg)
     c["solver"].update(t_end=sizes.paper_t_end, dt=1e-3, sample_dt=1e-3)
@@ -758,7 +758,7 @@ def _paper_config() -> dict:
 
     import pipelines.common  # noqa: F401  (registers the schema)
 
-    conf = str(Path(__file__).resolve().parent.parent / "conf")
+    conf = str(Path(__file__).resolve().parent.parent.parent / "conf")
     with initialize_config_dir(version_base="1.3", config_dir=conf):
         cfg = compose(config_name="config")
     d = OmegaConf.to_container(cfg, resolve=False)
@@ -768,9 +768,9 @@ def _paper_config() -> dict:
 
 
 def main(argv=None) -> int:
-    from . import io
+    from ..store import io
 
-    ap = argparse.ArgumentParser(prog="python -m stppc.bench", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m stppc.analysis.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/bench.parquet")
     ap.add_argument("--tiny", action="store_true", help="tiny sizes (smoke test of the machinery)")
     a = ap.parse_args(argv)

@@ -1,7 +1,7 @@
 """The paper's figures as pure functions: tables in, :class:`matplotlib.figure.Figure` out.
 
 Every function takes tidy tables with the columns of ``trajectories.parquet`` (see
-``docs/ARCHITECTURE.md``), draws with the shared style ``stppc/style/stppc.mplstyle`` and
+``docs/ARCHITECTURE.md``), draws with the shared style ``stppc/viz/style/stppc.mplstyle`` and
 returns a figure without touching the file system or pyplot's global state; the figures stage
 (``pipelines/figures.py``) renders them with :func:`render` and writes the bytes.
 

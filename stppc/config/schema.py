@@ -11,7 +11,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 @dataclass
@@ -47,7 +47,7 @@ class TopologyConfig:
     For the generated kinds, ``n_agents`` sets N, ``n_chords`` chords (distinct pairs i != j
     that are not yet edges, at most N(N-1) minus the base edges) are drawn with
     ``numpy.random.default_rng(seed)``, and ``edges``/``pins`` are ignored. Every graph needs a
-    directed spanning tree rooted at the leader (Lemma 1); see ``stppc.graph``."""
+    directed spanning tree rooted at the leader (Lemma 1); see ``stppc.model.graph``."""
 
     kind: str = "edges"
     n_agents: int = 3
@@ -114,14 +114,14 @@ class ControllerConfig:
     kappa: float = 2.0
     fault_rho: float = 1.0
     fault_bias: float = 0.0
-    # lcppc only (stppc.lcppc; conf/controller/lcppc.yaml, reports/reconstruction.md):
+    # lcppc only (stppc.designs.lcppc; conf/controller/lcppc.yaml, reports/reconstruction.md):
     # gains k_j (n values), bounds of the levels j = 2..n (n - 1 values; level 1 is F_0, F_inf)
     # and the decay rate l of every rho_j
     k: list = field(default_factory=lambda: [1.3375, 29.25])
     rho_0: list = field(default_factory=lambda: [100.0])
     rho_inf: list = field(default_factory=lambda: [1.0])
     rho_decay: float = 1.5317
-    # awbs only (stppc.awbs; conf/controller/awbs.yaml): the auxiliary system of Chen, Ge and
+    # awbs only (stppc.designs.awbs; conf/controller/awbs.yaml): the auxiliary system of Chen, Ge and
     # Ren (2011) and its form (published | linear)
     c_lambda: float = 1.0
     mu: float = 0.01
@@ -144,7 +144,7 @@ class SolverConfig:
 class ScenarioConfig:
     """``initial_states``: x_i(0), one list of n states per follower (Section 4 gives the
     three below), or a rule for any N and n: ``spread`` or ``spread:<seed>``
-    (``stppc.scenario.spread_initial_states``: the paper's states in turn, jittered after the
+    (``stppc.config.scenario.spread_initial_states``: the paper's states in turn, jittered after the
     third follower). Typed ``Any`` so that it takes a list or a rule's name."""
 
     name: str = "paper"
@@ -165,7 +165,7 @@ class StppcConfig:
     force: bool = False
     #: run even when the preflight estimate (memory, disk, steps, time) exceeds the machine
     force_size: bool = False
-    #: refuse work estimated to take longer than this many hours (stppc.preflight)
+    #: refuse work estimated to take longer than this many hours (stppc.engine.preflight)
     max_hours: float = 6.0
 
 

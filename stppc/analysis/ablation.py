@@ -2,11 +2,11 @@
 
 A sweep (``python -m pipelines.ablate -m observer=on,off aux=on,off shift=on,off``) runs one
 job per combination; each job writes, into its own job directory, ``trajectories.parquet``,
-``metrics.parquet`` (:mod:`stppc.metrics`) and ``run.json`` (:func:`job_stage`).
+``metrics.parquet`` (:mod:`stppc.analysis.metrics`) and ``run.json`` (:func:`job_stage`).
 
 :func:`aggregate` builds ``<sweep dir>/ablation_summary.parquet`` from the job runs of the
 sweep directory: one row per job and metric, the per-follower metrics reduced to the worst
-follower (:func:`stppc.metrics.worst_over_agents`). A job whose attempts all failed has no
+follower (:func:`stppc.analysis.metrics.worst_over_agents`). A job whose attempts all failed has no
 metrics; it still gets its row (``completed = 0``, ``status`` ``failed``), so a partial sweep
 aggregates too. A job killed before its commit left nothing (its staging directory is removed
 by the next writer) and has no row. A job run that does not verify stops the aggregation
@@ -15,7 +15,7 @@ one it replaces without being asked (``--allow-fewer``). Hydra calls the aggrega
 a multirun (``pipelines.ablate.AblationSummary``) but skips that callback when a job fails,
 hence the standalone command::
 
-    python -m stppc.ablation aggregate SWEEP_DIR [--out PATH]
+    python -m stppc.analysis.ablation aggregate SWEEP_DIR [--out PATH]
 
 Over a finished container run that verifies (the standard set's directory) it is a reader:
 it prints the verified summary and writes nothing (``--out PATH`` writes the summary
@@ -34,10 +34,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import io, metrics, store, tracking
-from .scenario import build_problem
-from .simulate import trajectories_table
-from .stages import run_one
+from ..config.scenario import build_problem
+from ..engine.simulate import trajectories_table
+from ..stages.simulate import run_one
+from ..store import commit as store
+from ..store import io, tracking
+from . import metrics
 
 SUMMARY_NAME = "ablation_summary.parquet"
 SUMMARY_COLUMNS = ["job", "variant", "status", "controller", "event_time", "event_agent",
@@ -54,7 +56,7 @@ DEFAULT_VARIANT = "default"
 
 def job_stage(cfg: dict, out_dir, overrides=None, variant: str | None = None) -> dict:
     """Simulate one ablation job and commit its trajectories, metrics and ``run.json`` as
-    the run ``out_dir`` (:func:`stppc.tracking.tracked_run`); a finished identical job there
+    the run ``out_dir`` (:func:`stppc.store.tracking.tracked_run`); a finished identical job there
     that verifies is reused.
 
     Parameters
@@ -91,7 +93,7 @@ class DamagedJobs(RuntimeError):
 
 def job_dirs(sweep_dir) -> list[Path]:
     """The job runs of a sweep: its non-hidden subdirectories holding a run record, and the
-    jobs that only have failed attempts (:func:`stppc.store.attempts`; their directory does
+    jobs that only have failed attempts (:func:`stppc.store.commit.attempts`; their directory does
     not exist, since a failure never commits)."""
     root = Path(sweep_dir)
     if not root.is_dir():
@@ -260,7 +262,7 @@ def _status_line(summary: pd.DataFrame) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m stppc.ablation",
+    p = argparse.ArgumentParser(prog="python -m stppc.analysis.ablation",
                                 description="Aggregate an ablation sweep directory.")
     sub = p.add_subparsers(dest="cmd", required=True)
     agg = sub.add_parser("aggregate", help=f"write <SWEEP_DIR>/{SUMMARY_NAME} (a finished, "

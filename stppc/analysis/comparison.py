@@ -2,16 +2,16 @@
 the same limits and the same disturbances, their metrics and the claim ledger.
 
 Besides the two main runs the comparison simulates the variants of :data:`VARIANTS`, all in
-one batch of the compiled kernel (:func:`stppc.scenario.stack`):
+one batch of the compiled kernel (:func:`stppc.config.scenario.stack`):
 
 * ``reading``: STPPC with one garbled equation read the documented other way (ids R3, R5,
   R6/A14, R8, R9, R10 of ``reports/reconstruction.md``). A claim that passes by default but
   fails under one of them is ``reproduced under assumption`` of that reading
-  (:mod:`stppc.claims`);
+  (:mod:`stppc.analysis.claims`);
 * ``diagnostic``: counterfactuals the ledger quotes as evidence: STPPC without the auxiliary
   system, STPPC and the baseline without input limits.
 
-The benchmark of saturation-handling designs (:data:`stppc.layout.DESIGNS`) runs in the same
+The benchmark of saturation-handling designs (:data:`stppc.engine.layout.DESIGNS`) runs in the same
 batch: STPPC and the ref. [30] stand-in are the two main runs; ``lcppc`` (Bechlioulis and
 Rovithakis) and ``awbs`` (Chen-Ge-Ren anti-windup, and its ``linear`` form) are derived from
 the STPPC controller node (:func:`design_runs`), so that every override of a shared key (F_0,
@@ -33,13 +33,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ..config.scenario import build_problem, stack
+from ..config.schema import ControllerConfig, StppcConfig
+from ..engine.layout import DESIGNS
+from ..engine.simulate import Result, run_rk4, run_solve_ivp, trajectories_table
+from ..errors import as_typed
+from ..store import tracking
 from . import claims as claimsmod
-from . import metrics, tracking
-from .errors import as_typed
-from .layout import DESIGNS
-from .scenario import build_problem, stack
-from .schema import ControllerConfig, StppcConfig
-from .simulate import Result, run_rk4, run_solve_ivp, trajectories_table
+from . import metrics
 
 #: Label of the two main runs (the scenario as configured).
 DEFAULT_VARIANT = "default"
@@ -58,7 +59,7 @@ class Variant:
     role: str  # "reading" or "diagnostic"
     ids: tuple
     set: dict
-    diagnostic: str | None = None  # key under which stppc.claims.evaluate expects it
+    diagnostic: str | None = None  # key under which stppc.analysis.claims.evaluate expects it
 
 
 VARIANTS = (
@@ -248,7 +249,7 @@ def design_label(run: Run) -> str:
 
 #: Columns of ``designs.parquet``.
 DESIGN_COLUMNS = ["design", "label", "run", "metric", "value", "unit", "aggregate"]
-#: The metrics of a design row: (name, metric of :mod:`stppc.metrics` or None, aggregate).
+#: The metrics of a design row: (name, metric of :mod:`stppc.analysis.metrics` or None, aggregate).
 DESIGN_METRICS = (
     ("completed", "completed", "run"),
     ("singularity_time", "singularity_time", "run"),
@@ -266,7 +267,7 @@ def design_rows(result: Result, cfg: dict, design: str, label: str, run: str) ->
     """The ``designs.parquet`` rows of one design run. ``inside_bounds_after_T_a`` is 1 when
     the run completed and no follower's zeta left its own bounds (-P_l, P_u) at t >= T_a (a run
     stopped at a bound did not stay inside; claim 1's rule). Per-follower metrics are those of
-    the worst follower (:func:`stppc.metrics.worst_over_agents`); a run that stopped early is
+    the worst follower (:func:`stppc.analysis.metrics.worst_over_agents`); a run that stopped early is
     measured up to its last sample (NaN for a window it never reached)."""
     m = metrics.compute(result, cfg, run=run, controller=design)
     w = metrics.worst_over_agents(m).set_index("metric")
@@ -287,7 +288,7 @@ def design_rows(result: Result, cfg: dict, design: str, label: str, run: str) ->
 
 def designs_table(comp: Comparison) -> pd.DataFrame:
     """One row per design (and compared reading) and metric (:data:`DESIGN_METRICS`), in the
-    order of :data:`stppc.layout.DESIGNS`."""
+    order of :data:`stppc.engine.layout.DESIGNS`."""
     rows = []
     runs = [(d, d, comp.run(r)) for d, r in DESIGN_MAIN_RUNS.items()]
     runs += [(r.controller, design_label(r), r) for r in comp.designs]
@@ -331,7 +332,7 @@ DESIGN_TRAJECTORIES_FILE = "design_trajectories.parquet"
 
 def compare_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run the comparison and commit its tables and ``run.json`` as the run ``out_dir``
-    (:func:`stppc.tracking.tracked_run`); a finished identical run there that verifies is
+    (:func:`stppc.store.tracking.tracked_run`); a finished identical run there that verifies is
     reused (``force=true`` recomputes)."""
     return tracking.tracked_run("compare", cfg, out_dir, _compare_into, overrides,
                                 n_runs=len(_all_runs(cfg)),

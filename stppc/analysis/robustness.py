@@ -6,8 +6,8 @@ take a value gets a range in config (``robustness.parameters``, each with its re
 scrambled, seeded Sobol design (:mod:`scipy.stats.qmc`) over those ranges gives the design
 points; each point becomes three runs of the batched RK4 kernel (STPPC, the baseline stand-in
 ``ptftc``, and the baseline without input limits, which claim 4 needs), in chunks so that the
-sampled trajectories stay small. Every run goes through :func:`stppc.metrics.compute` and the
-claim tests of :mod:`stppc.claims`, on STPPC and on the baseline.
+sampled trajectories stay small. Every run goes through :func:`stppc.analysis.metrics.compute` and the
+claim tests of :mod:`stppc.analysis.claims`, on STPPC and on the baseline.
 
 Results
 -------
@@ -29,9 +29,9 @@ Results
     ``Var(E[Y | X_i]) / Var(Y)`` from the given design, without extra runs. The parameter with
     the largest index (at least ``min_index``) "decides" the claim;
 ``designs`` (``robustness_designs.parquet``)
-    the benchmark of saturation-handling designs (:data:`stppc.layout.DESIGNS`, and the
+    the benchmark of saturation-handling designs (:data:`stppc.engine.layout.DESIGNS`, and the
     ``linear`` reading of awbs) at every Sobol point, in the same kernel batches as the claim
-    runs (lcppc and awbs derived from the point's STPPC run, :func:`stppc.comparison.design_runs`):
+    runs (lcppc and awbs derived from the point's STPPC run, :func:`stppc.analysis.comparison.design_runs`):
     per design the fraction of points where it completes, stays inside its own bounds after
     T_a, and reaches max|zeta| <= F_inf after T_b (binomial intervals as ``fractions``), and
     the median and 90th percentile of its RMS tracking error after T_b over the points where
@@ -48,7 +48,7 @@ Results
     assumptions, never in their place.
 
 Nothing here reads or writes files except :func:`robustness_stage`, which writes through
-:mod:`stppc.io` and :mod:`stppc.tracking`.
+:mod:`stppc.store.io` and :mod:`stppc.store.tracking`.
 """
 
 from __future__ import annotations
@@ -64,8 +64,14 @@ import pandas as pd
 from scipy import optimize, stats
 from scipy.stats import qmc
 
+from ..config.scenario import build_problem, stack
+from ..config.schema import ControllerConfig, StppcConfig
+from ..engine.simulate import run_rk4
+from ..errors import ConfigError, as_typed
+from ..model.plant import torque_demand
+from ..store import tracking
 from . import claims as claimsmod
-from . import metrics, tracking
+from . import metrics
 from .comparison import (
     DESIGN_MAIN_RUNS,
     DESIGN_READINGS,
@@ -74,11 +80,6 @@ from .comparison import (
     design_controller,
     with_keys,
 )
-from .errors import ConfigError, as_typed
-from .plant import torque_demand
-from .scenario import build_problem, stack
-from .schema import ControllerConfig, StppcConfig
-from .simulate import run_rk4
 
 CONTROLLERS = ("stppc", "ptftc")
 CLAIM_IDS = (1, 2, 3, 4, 5, 6, 7)
@@ -398,7 +399,7 @@ def make_point(cfg: dict, params, sample: int, label: str, values: dict | None,
 
 def design_configs(sim: dict) -> dict:
     """The point's lcppc and awbs runs (and awbs' ``linear`` reading), by label, derived from
-    its STPPC config as the compare stage derives them (:func:`stppc.comparison.design_runs`):
+    its STPPC config as the compare stage derives them (:func:`stppc.analysis.comparison.design_runs`):
     the sampled unknowns of the plant, graph, disturbances and limits apply to every design."""
     out = {}
     for d in DESIGN_SWITCHES:
@@ -650,7 +651,7 @@ def fractions(samples: pd.DataFrame, confidence: float = 0.95,
 def design_fractions(rows: pd.DataFrame, confidence: float = 0.95,
                      method: str = "wilson") -> pd.DataFrame:
     """``robustness_designs.parquet``: per benchmark design (in the order of
-    :data:`stppc.layout.DESIGNS`, readings after their design) and outcome of
+    :data:`stppc.engine.layout.DESIGNS`, readings after their design) and outcome of
     :data:`DESIGN_OUTCOMES`, the fraction of Sobol points where it holds with its binomial
     interval (:func:`proportion_ci`), and a row ``rms_tracking_error_after_T_b`` with the
     median and 90th percentile of the worst follower's RMS tracking error after T_b over the
@@ -1146,7 +1147,7 @@ def compute(cfg: dict) -> Robustness:
         for r in ROLES + tuple(p.designs):
             p.problem(r)
     timings["build_s"] = time.perf_counter() - t0
-    from .progress import bar
+    from ..engine.progress import bar
 
     t0 = time.perf_counter()
     drows: list = []
@@ -1195,7 +1196,7 @@ def robustness_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run the robustness analysis and commit ``samples.parquet``, ``robustness.parquet``,
     ``sensitivity.parquet``, ``calibration.parquet``, ``robustness_designs.parquet``,
     ``robustness_design_points.parquet`` and ``run.json`` as the run
-    ``out_dir`` (:func:`stppc.tracking.tracked_run`); a finished identical run there that
+    ``out_dir`` (:func:`stppc.store.tracking.tracked_run`); a finished identical run there that
     verifies is reused (``force=true`` recomputes)."""
     return tracking.tracked_run("robustness", cfg, out_dir, _robustness_into, overrides,
                                 validate=_validate)

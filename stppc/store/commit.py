@@ -136,7 +136,7 @@ def host_name() -> str:
 
 
 def _is_ours(entry: Path) -> bool:
-    """A leftover of an older writer inside a target: a temporary file of :mod:`stppc.io`."""
+    """A leftover of an older writer inside a target: a temporary file of :mod:`stppc.store.io`."""
     return entry.name.startswith(".") and entry.name.endswith(".tmp")
 
 
@@ -191,7 +191,7 @@ def check_target(out_dir, key: str = "out_dir", container: bool = False,
     ``stage`` (it would be replaced by a run of a different kind), holds files that are
     not a stppc run (they would be replaced; a ``container``, a sweep directory, holds its
     jobs), or cannot be written. Writes nothing."""
-    from .errors import ConfigError
+    from ..errors import ConfigError
 
     if out_dir is None or (isinstance(out_dir, str) and not out_dir.strip()):
         raise ConfigError(key, out_dir, "must name a directory for the run's output")
@@ -214,7 +214,7 @@ def _short(value) -> str:
 
 
 def _checked(target: Path, given: str, key: str, container: bool, stage: str | None) -> Path:
-    from .errors import ConfigError
+    from ..errors import ConfigError
 
     if target.is_symlink():  # commit where the data lives, not over the link
         target = target.resolve()

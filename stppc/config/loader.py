@@ -1,6 +1,6 @@
 """The configs of the stages as plain, validated dicts, from Python: :func:`load`.
 
-    >>> from stppc.config import load
+    >>> from stppc.config.loader import load
     >>> cfg = load(["saturation.u_max=25", "aux=off"])     # conf/config.yaml + overrides
     >>> cfg["controller"]["aux"], cfg["out_dir"]
     (False, None)
@@ -9,14 +9,14 @@
 (``python -m pipelines.<stage>``) do, from any working directory, registers the
 structured-config schemas the config needs itself, gives ``out_dir`` a value instead of
 Hydra's run directory, converts the config to a plain dict (:func:`plain`) and validates it by
-building the problem (:func:`stppc.scenario.build_problem`), so bad input raises
+building the problem (:func:`stppc.config.scenario.build_problem`), so bad input raises
 :class:`~stppc.errors.ConfigError` here, as it stops a stage before it writes anything.
 
 Why here and importing Hydra lazily: the library (``stppc/``) does not import Hydra at module
 level, so that the simulation code, the run store and the tests of the equations stay usable
 without it; a function in ``pipelines/`` would, on the other hand, not be part of the
 library's API and would need the repository root on ``sys.path``. So this module imports only
-the standard library at import time and Hydra inside :func:`load` (``import stppc.config``
+the standard library at import time and Hydra inside :func:`load` (``import stppc.config.loader``
 costs nothing; Hydra is a dependency of the package anyway).
 """
 
@@ -27,16 +27,16 @@ import importlib
 import re
 from pathlib import Path
 
-from . import ROOT
-from .errors import ConfigError
+from .. import ROOT
+from ..errors import ConfigError
 
 #: The Hydra config directory of the checkout (``conf/``).
 CONF_DIR = ROOT / "conf"
 #: Structured-config schemas named in the configs' defaults lists: (module, class).
 SCHEMAS = {
-    "stppc_schema": ("stppc.schema", "StppcConfig"),
-    "compare_schema": ("stppc.comparison", "CompareConfig"),
-    "robustness_schema": ("stppc.robustness", "RobustnessConfig"),
+    "stppc_schema": ("stppc.config.schema", "StppcConfig"),
+    "compare_schema": ("stppc.analysis.comparison", "CompareConfig"),
+    "robustness_schema": ("stppc.analysis.robustness", "RobustnessConfig"),
 }
 #: Config names whose root is a plain mapping: checked against these schemas (by name).
 UNTYPED = ("figures", "report")
@@ -94,7 +94,7 @@ def plain(cfg, schema=None) -> dict:
         A composed config.
     schema : type, optional
         Dataclass to check the keys against when the root is not structured
-        (:func:`stppc.schema.check_closed`).
+        (:func:`stppc.config.schema.check_closed`).
 
     Raises
     ------
@@ -166,8 +166,8 @@ def load(overrides=(), name: str = "config", out_dir=None, validate: bool = True
         where the config takes Hydra's run directory (``${hydra:runtime.output_dir}``, which
         exists only inside a Hydra app) and the config's own value otherwise.
     validate : bool
-        Build the problem(s) the config describes (:func:`stppc.scenario.build_problem`; for
-        the compare configs every run of :func:`stppc.comparison.plan`).
+        Build the problem(s) the config describes (:func:`stppc.config.scenario.build_problem`; for
+        the compare configs every run of :func:`stppc.analysis.comparison.plan`).
 
     Returns
     -------
@@ -210,7 +210,7 @@ def check(cfg: dict) -> None:
         build_problem(cfg)
         return
     if "variants" in cfg:  # compare, check: every run of the comparison, as the stage does
-        from . import comparison
+        from ..analysis import comparison
 
         for run in comparison.plan(cfg):
             build_problem(run.cfg)

@@ -40,7 +40,7 @@ RECORD_NAME = "run.json"
 #: Environment variables that set a job's thread count and numba's compile cache.
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "NUMBA_NUM_THREADS", "NUMBA_CACHE_DIR")
-#: Temporary files of :mod:`stppc.io` (``.<name>.<host>~<pid>~<random>.tmp``) left by a killed
+#: Temporary files of :mod:`stppc.store.io` (``.<name>.<host>~<pid>~<random>.tmp``) left by a killed
 #: writer.
 PARTIAL_GLOB = ".*.tmp"
 #: A temporary file of another host older than this is taken for a killed writer's.
@@ -66,7 +66,7 @@ def config_hash(cfg: dict) -> str:
 def code_version() -> dict:
     """Git commit and dirty flag of the source tree (ignoring generated output), and the
     package version."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent.parent
     commit, dirty = None, None
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
@@ -87,8 +87,8 @@ def code_version() -> dict:
 #: Sources that only present or look up results, never compute them: excluded from the
 #: fingerprint of the computing stages (the figures and report stages key on their own code).
 PRESENTATION_ONLY = frozenset({
-    "stppc/figures.py", "stppc/runs.py", "stppc/catalog.py", "stppc/progress.py",
-    "stppc/bench.py", "stppc/preflight.py", "stppc/config.py", "pipelines/figures.py",
+    "stppc/viz/figures.py", "stppc/store/runs.py", "stppc/store/catalog.py", "stppc/engine/progress.py",
+    "stppc/analysis/bench.py", "stppc/engine/preflight.py", "stppc/config/loader.py", "pipelines/figures.py",
     "pipelines/report.py",
     "pipelines/reproduce.py",
 })
@@ -98,7 +98,7 @@ def code_fingerprint() -> str:
     """Hash of the library and pipeline sources that compute results (all of ``stppc/`` and
     ``pipelines/`` but :data:`PRESENTATION_ONLY`): the code version used for caching, which
     also changes with uncommitted edits."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent.parent
     h = hashlib.sha256()
     for rel in fingerprint_files():
         h.update(rel.encode())
@@ -108,7 +108,7 @@ def code_fingerprint() -> str:
 
 def fingerprint_files() -> list[str]:
     """Repository-relative paths of the sources :func:`code_fingerprint` hashes."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent.parent
     out = []
     for sub in ("stppc", "pipelines"):
         for p in sorted((root / sub).rglob("*.py")):
@@ -308,11 +308,11 @@ def reusable(out_dir, cfg: dict, force: bool = False, quiet: bool = False,
              stage: str | None = None) -> dict | None:
     """The finished record in ``out_dir`` if it was computed by the same ``stage`` (when
     given: two stages' configs may hash alike, their outputs differ), from the same config
-    (hash) and the same code (fingerprint) and the run verifies (:func:`stppc.store.verify`: every file
+    (hash) and the same code (fingerprint) and the run verifies (:func:`stppc.store.commit.verify`: every file
     byte for byte as its record lists it, the parquet files carrying the record's config
     hash, the record sealed, nothing unlisted); else None. A run of this config that does
     not verify is reported file by file on stderr (unless ``quiet``): it will be recomputed."""
-    from . import store
+    from . import commit as store
 
     if force:
         return None
@@ -345,10 +345,10 @@ def reused_record(out_dir, cfg: dict, stage: str | None = None) -> dict | None:
 
 def remove_partial(out_dir) -> list[Path]:
     """Delete the temporary files a killed writer left in ``out_dir``: never a finished file
-    (:mod:`stppc.io` renames a temporary file onto its name only once it is complete), never
+    (:mod:`stppc.store.io` renames a temporary file onto its name only once it is complete), never
     the temporary file of a write still in progress in another process of this host, nor one
     of another host younger than :data:`FOREIGN_PARTIAL_AGE_S`. Returns the removed paths.
-    (A run is written in a staging directory, :mod:`stppc.store`; this is for the files a
+    (A run is written in a staging directory, :mod:`stppc.store.commit`; this is for the files a
     container run writes at its own level.)"""
     from . import io
 
@@ -375,7 +375,7 @@ def remove_partial(out_dir) -> list[Path]:
 
 def _failed(stage: str, cfg: dict, target, timer: Timer, overrides, exc: Exception) -> StageFailed:
     """Record a failed attempt beside the run (never over it) and the one-line error."""
-    from . import store
+    from . import commit as store
 
     rec = run_record(cfg, stage, "failed", timer, overrides,
                      extra={"error": f"{type(exc).__name__}: {exc}",
@@ -395,13 +395,13 @@ def tracked_run(stage: str, cfg: dict, out_dir, produce, overrides=None, n_runs:
     """The one path of every computing stage that writes a run directory.
 
     In order, nothing written until the lock: the output location is checked
-    (:func:`stppc.store.check_target`), a verified finished run of the same config and code
-    returned as it is, the size of the work (:func:`stppc.preflight.check`)
+    (:func:`stppc.store.commit.check_target`), a verified finished run of the same config and code
+    returned as it is, the size of the work (:func:`stppc.engine.preflight.check`)
     and the config (``validate(cfg)``, e.g. building the problem) too; then the writer's
     lock is taken (a second writer with another config stops with the holder named), a
     killed writer's leftovers recovered, a finished run of the same config and code that
     verifies is reused, and
-    ``produce(cfg, staging)`` writes the files into a :class:`stppc.store.Staging` directory
+    ``produce(cfg, staging)`` writes the files into a :class:`stppc.store.commit.Staging` directory
     and returns ``(status, extra record fields)``, and the run is committed in one step.
     Bad input (:class:`~stppc.errors.ConfigError`) writes nothing; any other error discards
     the staging directory, keeps the previous run and raises :class:`StageFailed` after the
@@ -414,8 +414,8 @@ def tracked_run(stage: str, cfg: dict, out_dir, produce, overrides=None, n_runs:
     validate : callable, optional
         ``validate(cfg)`` raises :class:`~stppc.errors.ConfigError` on bad input.
     """
-    from . import store
-    from .errors import ConfigError
+    from ..errors import ConfigError
+    from . import commit as store
 
     target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
                                 stage=stage)
@@ -458,10 +458,10 @@ def tracked_container(stage: str, cfg: dict, out_dir, produce, overrides=None) -
     committed on their own, so that an interrupted sweep resumes): ``produce(cfg, target)``
     returns ``(status, extra, files, children)``; its own files are written atomically in
     place and the record, listing their sha256 and each child record's sha256, last
-    (:func:`stppc.store.commit_container`). A status outside :data:`TERMINAL_STATUSES`
+    (:func:`stppc.store.commit.commit_container`). A status outside :data:`TERMINAL_STATUSES`
     records an attempt and raises :class:`StageFailed`; the previous record stays."""
-    from . import store
-    from .errors import ConfigError
+    from ..errors import ConfigError
+    from . import commit as store
 
     target = store.check_target(out_dir, container=True, stage=stage)
     cached = reuse(target, cfg, stage)
@@ -496,10 +496,10 @@ def reuse(target, cfg: dict, stage: str | None = None) -> dict | None:
     """A verified finished run of ``stage`` and ``cfg``, read without the lock (a committed
     run is immutable and replaced in one step, so what verifies is one complete run), marked
     ``reused``; what dead writers left beside it is cleaned when its lock is free at this
-    instant (:func:`stppc.store.tidy`: never waiting, never touching a live writer's
+    instant (:func:`stppc.store.commit.tidy`: never waiting, never touching a live writer's
     staging). Quiet: a damaged run is reported once, under the lock, where it is
     recomputed."""
-    from . import store
+    from . import commit as store
 
     rec = reusable(target, cfg, force=bool(cfg.get("force")), quiet=True, stage=stage)
     if rec is not None:
@@ -513,7 +513,7 @@ def reuse(target, cfg: dict, stage: str | None = None) -> dict | None:
 def _refuse_set_replacement(target, stage: str, overrides, cfg: dict, given=None) -> None:
     """Bad input: the named-set rule (:func:`set_conflict`) would be broken (the line
     names ``out_dir`` as the user gave it)."""
-    from .errors import ConfigError
+    from ..errors import ConfigError
 
     if why := set_conflict(target, stage, overrides, cfg):
         shown = cfg.get("out_dir") if given is None else given
@@ -525,10 +525,10 @@ def _note(msg: str) -> None:
 
 
 def _preflight(cfg: dict, target, n_runs: int) -> None:
-    """Refuse work too large for the machine before it starts (:mod:`stppc.preflight`)."""
+    """Refuse work too large for the machine before it starts (:mod:`stppc.engine.preflight`)."""
     if "solver" not in cfg:
         return
-    from . import preflight
+    from ..engine import preflight
 
     preflight.check(cfg, target, n_runs=n_runs)
 
@@ -544,8 +544,8 @@ def headline_metrics(table, cfg: dict) -> dict:
     the settling time T_b, the smallest barrier margin after T_a, the largest fraction of
     samples in saturation of any follower, the largest |u| and the last sample time.
 
-    Names and values are those of :mod:`stppc.metrics` reduced to the worst follower
-    (:func:`stppc.metrics.worst_over_agents`) where that module defines the metric
+    Names and values are those of :mod:`stppc.analysis.metrics` reduced to the worst follower
+    (:func:`stppc.analysis.metrics.worst_over_agents`) where that module defines the metric
     (``max_abs_zeta_after_T_b``, ``max_tracking_error_after_T_b``, ``sat_fraction``,
     ``peak_abs_u``; tested); ``min_margin_after_T_a`` and ``t_last`` are the record's own. A
     metric whose window holds no sample (the run stopped earlier) is None."""

@@ -2,14 +2,14 @@
 
 Each stage validates everything first (a :class:`~stppc.errors.ConfigError` leaves nothing
 behind), computes into a staging directory and commits it as a run in one step
-(:func:`stppc.tracking.tracked_run`, :mod:`stppc.store`).
+(:func:`stppc.store.tracking.tracked_run`, :mod:`stppc.store.commit`).
 """
 
 from __future__ import annotations
 
-from . import tracking
-from .scenario import build_problem
-from .simulate import run_rk4, run_solve_ivp, trajectories_table
+from ..config.scenario import build_problem
+from ..engine.simulate import run_rk4, run_solve_ivp, trajectories_table
+from ..store import tracking
 
 
 def run_one(cfg: dict):
@@ -24,7 +24,7 @@ def run_one(cfg: dict):
 
 def simulate_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run one closed-loop simulation and commit ``trajectories.parquet`` and ``run.json``
-    as the run ``out_dir`` (:func:`stppc.tracking.tracked_run`).
+    as the run ``out_dir`` (:func:`stppc.store.tracking.tracked_run`).
 
     A finished run with the same config hash and code fingerprint in ``out_dir`` that
     verifies is reused (``force=true`` recomputes)."""

@@ -1,0 +1,3 @@
+"""Stage functions called by the thin Hydra entry points: config dict in, files out."""
+
+__all__ = ['simulate']
