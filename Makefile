@@ -78,7 +78,8 @@ report: $(STAMP)
 	$(PY) -m pipelines.report $(ARGS)
 
 lint: $(STAMP)
-	$(PY) -m ruff check stppc pipelines tests reports
+	$(PY) -m ruff check stppc pipelines tests reports tools
+	$(VENV)/bin/lint-imports
 
 clean:
 	rm -rf outputs multirun results reports/build .numba_cache

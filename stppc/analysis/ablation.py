@@ -36,10 +36,10 @@ import pandas as pd
 
 from ..config.scenario import build_problem
 from ..engine.simulate import trajectories_table
-from ..stages.simulate import run_one
 from ..store import commit as store
 from ..store import io, tracking
 from . import metrics
+from .comparison import run_one
 
 SUMMARY_NAME = "ablation_summary.parquet"
 SUMMARY_COLUMNS = ["job", "variant", "status", "controller", "event_time", "event_agent",

@@ -751,16 +751,11 @@ def scaling_figure(df: pd.DataFrame):
 def _paper_config() -> dict:
     """The resolved paper config, composed from conf/ like the entry points do (Hydra's compose
     API is imported here only, when the bench runs as a program)."""
-    from pathlib import Path
-
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    import pipelines.common  # noqa: F401  (registers the schema)
+    from ..config import loader
 
-    conf = str(Path(__file__).resolve().parent.parent.parent / "conf")
-    with initialize_config_dir(version_base="1.3", config_dir=conf):
-        cfg = compose(config_name="config")
+    cfg = loader.compose(name="config")
     d = OmegaConf.to_container(cfg, resolve=False)
     d.pop("hydra", None)
     d["out_dir"] = None

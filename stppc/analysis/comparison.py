@@ -172,6 +172,16 @@ def simulate(runs: list[Run]) -> list[Run]:
     return runs
 
 
+def run_one(cfg: dict):
+    """Validate ``cfg`` and simulate it with the configured solver; returns the Result."""
+    problem = build_problem(cfg)
+    sol = cfg["solver"]
+    if sol["name"] == "rk4":
+        return run_rk4(problem, parallel=False)[0]
+    return run_solve_ivp(problem, method=sol["method"], rtol=sol["rtol"], atol=sol["atol"],
+                         max_step=sol.get("max_step") or float("inf"))
+
+
 def metrics_table(runs: list[Run]) -> pd.DataFrame:
     return pd.concat([metrics.compute(r.result, r.cfg, run=r.name, variant=r.variant,
                                       controller=r.controller) for r in runs],

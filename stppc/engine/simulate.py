@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 from numba import get_num_threads
 from scipy.integrate import solve_ivp
 
-from ..config.scenario import Problem
 from . import preflight
 from . import progress as progress_bars
 from .kernel import initial_state, observe_flat, rhs_flat, rk4_chunk_kernels
+
+if TYPE_CHECKING:  # annotations only: the config layer sits above the engine
+    from ..config.scenario import Problem
 from .layout import (
     NST,
     ST_AGENT,
@@ -235,7 +238,6 @@ def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
     import os
     import subprocess
     import sys
-    import tempfile
     from pathlib import Path
 
     first = {}
@@ -248,15 +250,15 @@ def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
     for n, c in first.items():
         if n in skip or order_kernels_cached(n):
             continue
-        fd, path = tempfile.mkstemp(prefix=f"stppc-precompile-{n}-", suffix=".json")
-        with os.fdopen(fd, "w") as f:
-            json.dump(c, f)
-        code = ("import json, os, sys\n"
+        code = ("import json, sys\n"
                 "from stppc.config.scenario import build_problem\n"
                 "from stppc.engine.simulate import run_rk4\n"
-                f"p = {path!r}\n"
-                "cfg = json.load(open(p))\nos.unlink(p)\n"
+                "cfg = json.load(sys.stdin)\n"
                 "run_rk4(build_problem(cfg), progress=False)\n")
-        procs.append(subprocess.Popen([sys.executable, "-c", code], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        proc = subprocess.Popen([sys.executable, "-c", code], env=env, text=True,
+                                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        proc.stdin.write(json.dumps(c))
+        proc.stdin.close()
+        procs.append(proc)
     return Precompile(procs)

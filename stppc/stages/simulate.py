@@ -7,19 +7,10 @@ behind), computes into a staging directory and commits it as a run in one step
 
 from __future__ import annotations
 
+from ..analysis.comparison import run_one
 from ..config.scenario import build_problem
-from ..engine.simulate import run_rk4, run_solve_ivp, trajectories_table
+from ..engine.simulate import trajectories_table
 from ..store import tracking
-
-
-def run_one(cfg: dict):
-    """Validate ``cfg`` and simulate it with the configured solver; returns the Result."""
-    problem = build_problem(cfg)
-    sol = cfg["solver"]
-    if sol["name"] == "rk4":
-        return run_rk4(problem, parallel=False)[0]
-    return run_solve_ivp(problem, method=sol["method"], rtol=sol["rtol"], atol=sol["atol"],
-                         max_step=sol.get("max_step") or float("inf"))
 
 
 def simulate_stage(cfg: dict, out_dir, overrides=None) -> dict:

@@ -61,7 +61,6 @@ import json
 import os
 import secrets
 import shutil
-import signal
 import socket
 import sys
 import time
@@ -69,6 +68,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+
+from .osutil import _FAULT, fault_point, process_alive  # noqa: F401  (re-exported)
 
 RECORD_NAME = "run.json"
 SIDECAR_SUFFIX = ".stppc"
@@ -78,6 +79,21 @@ ATTEMPTS = "attempts"
 STAGING_PREFIX = "staging-"
 OLD_PREFIX = "old-"
 #: Record keys left out of its seal: whether it was reused is said by the reader.
+#: Config keys that say where output goes, not what is computed.
+NON_SEMANTIC_KEYS = ("out_dir", "force", "force_size", "max_hours", "hydra", "results_root",
+                     "progress")
+def canonical_config(cfg: dict) -> dict:
+    """The resolved config without output-location keys."""
+    return {k: v for k, v in cfg.items() if k not in NON_SEMANTIC_KEYS}
+
+
+def config_hash(cfg: dict) -> str:
+    """sha256 of the canonical JSON (sorted keys, no whitespace) of the resolved config,
+    excluding output paths."""
+    blob = json.dumps(canonical_config(cfg), sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
 UNSEALED_KEYS = ("record_sha256", "reused")
 #: Entries a container run (a sweep directory) may hold besides its manifest and children.
 CONTAINER_EXTRAS = ("multirun.yaml", "catalog.parquet", ".submitit")
@@ -93,34 +109,6 @@ class RunDamaged(RuntimeError):
 
 # --------------------------------------------------------------------------- fault points
 
-_FAULT = {"count": 0}
-
-
-def fault_point(what: str) -> None:
-    """A write point: count it and apply ``STPPC_FAULT`` (tests only; see module doc)."""
-    _FAULT["count"] += 1
-    k = _FAULT["count"]
-    log = os.environ.get("STPPC_FAULT_LOG")
-    if log:
-        with open(log, "a") as fh:
-            fh.write(f"{os.getpid()} {k} {what}\n")
-    spec = os.environ.get("STPPC_FAULT", "")
-    if not spec:
-        return
-    kind, _, at = spec.partition("@")
-    at, _, match = at.partition(":")
-    if match:  # the K-th write point whose label contains ``match``
-        if match not in what:
-            return
-        _FAULT[match] = k = _FAULT.get(match, 0) + 1
-    if not at.isdigit() or int(at) != k:
-        return
-    if kind == "kill":
-        os.kill(os.getpid(), signal.SIGKILL)
-    elif kind == "sleep":  # hold the lock a while (concurrency tests)
-        time.sleep(float(os.environ.get("STPPC_FAULT_SLEEP", "3")))
-    elif kind == "enospc":
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), what)
 
 
 # --------------------------------------------------------------------------- locations
@@ -395,25 +383,6 @@ def _exclusive_file(path: Path, me: Holder, target, wait_s: float | None):
         return
 
 
-def process_alive(pid: int) -> bool:
-    """Whether process ``pid`` of this host still runs (one owned by another user counts; a
-    zombie, ended but not yet reaped by its parent, does not)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rpartition(")")[2].split()[0] not in ("Z", "X")
-    except FileNotFoundError:
-        return False
-    except OSError:
-        pass  # no /proc here: ask the kernel
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _wait(fd: int, wait_s: float | None, target, held) -> None:
     if wait_s is None:
         fcntl.flock(fd, fcntl.LOCK_EX)
@@ -587,7 +556,6 @@ def verify(run_dir, strict: bool = True, record_name: str = RECORD_NAME) -> list
     ``record_name``: the record's file name (the report keeps ``report.json`` beside its
     HTML file)."""
     from . import io
-    from .tracking import config_hash
 
     run_dir = Path(run_dir)
     rp = run_dir / record_name

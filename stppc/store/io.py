@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .commit import fault_point, process_alive
+from .osutil import fault_point, process_alive
 
 if TYPE_CHECKING:
     import pandas as pd

@@ -31,9 +31,8 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
-#: Config keys that say where output goes, not what is computed.
-NON_SEMANTIC_KEYS = ("out_dir", "force", "force_size", "max_hours", "hydra", "results_root",
-                     "progress")
+from .commit import NON_SEMANTIC_KEYS, canonical_config, config_hash  # noqa: F401
+
 KEY_PACKAGES = ("numpy", "scipy", "numba", "pandas", "pyarrow", "hydra-core", "omegaconf",
                 "matplotlib")
 RECORD_NAME = "run.json"
@@ -50,16 +49,6 @@ _JOB = contextvars.ContextVar("stppc_job", default=None)
 _SET = contextvars.ContextVar("stppc_result_set", default=None)
 
 
-def canonical_config(cfg: dict) -> dict:
-    """The resolved config without output-location keys."""
-    return {k: v for k, v in cfg.items() if k not in NON_SEMANTIC_KEYS}
-
-
-def config_hash(cfg: dict) -> str:
-    """sha256 of the canonical JSON (sorted keys, no whitespace) of the resolved config,
-    excluding output paths."""
-    blob = json.dumps(canonical_config(cfg), sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
 
 
 @lru_cache(maxsize=1)
