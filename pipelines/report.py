@@ -6,7 +6,7 @@ into one self-contained HTML file (images embedded as data URIs, code hidden), b
 ``reports/build/report.html``. The notebook reads files only: the parquet tables, the run
 records, the figure PNGs and the scenario table ``<out stem>.scenario.json``.
 
-The scenario table (:func:`pipelines.reproduce.provenance`) is computed here, before the
+The scenario table (:func:`pipelines.provenance.provenance`) is computed here, before the
 notebook runs: each stage's overrides and every value in which its resolved config differs
 from the stage's default config. It is written beside the HTML file, listed in the record's
 manifest and copied into the record (``report.json``, key ``scenario``).
@@ -226,7 +226,7 @@ def report_stage(cfg: dict) -> dict:
     table itself and a seal (:mod:`stppc.store.commit`): a kill before the record leaves complete
     files beside an older record that no longer matches them, so the next run recomputes.
     Reused when the key is unchanged and the files verify."""
-    from pipelines.reproduce import provenance
+    from pipelines.provenance import provenance
     from stppc.store import commit as store
 
     validate(cfg)

@@ -43,27 +43,41 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import re
 import sys
 import time
 import traceback
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pipelines.provenance import (  # noqa: F401  (the driver's names, re-exported)
+    _ABSENT,
+    _REFERENCE,
+    CONFIG_NAME,
+    DRIVER_DEFAULTS,
+    PATH_KEYS,
+    REDUCED_ROBUSTNESS,
+    SIM_STAGES,
+    STAGES,
+    _code_columns,
+    _figures_row,
+    _key,
+    _report_row,
+    _run_row,
+    _stage_present,
+    _value_text,
+    args_text,
+    differences,
+    flatten,
+    hydra_session,
+    provenance,
+    read_record,
+    recorded_overrides,
+    reference_config,
+    semantic_overrides,
+)
+
 ROOT = Path(__file__).resolve().parent.parent
-STAGES = ("simulate", "compare", "ablate", "robustness", "figures", "report")
-SIM_STAGES = ("simulate", "compare", "ablate", "robustness")
-#: the reduced robustness design that make reproduce runs (make robustness runs the full one)
-REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
-                      "robustness.calibration.maxiter=8"]
-#: Overrides the driver itself gives a stage (part of its default, not the user's): a user
-#: override of the same key replaces them.
-DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS}
-#: The Hydra config each stage composes.
-CONFIG_NAME = {"simulate": "config", "compare": "compare", "ablate": "ablate",
-               "robustness": "robustness", "figures": "figures", "report": "report"}
 #: Default locations; ``--name NAME`` puts a result set at ``results/NAME``, ``reports/build/NAME``.
 RESULTS_ROOT, BUILD_ROOT, DEFAULT_NAME = Path("results"), Path("reports/build"), "paper"
 #: Names a result set cannot take (the default set's, and the figures directory of the default
@@ -72,10 +86,6 @@ RESERVED_NAMES = frozenset({DEFAULT_NAME, "figures"})
 #: Longest file name and path (Linux); the result set's locations leave room below them.
 NAME_MAX, PATH_MAX = 255, 4096
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
-#: Keys of the figures and report configs that only say where files are or how long to wait:
-#: not a difference from the paper scenario worth reporting.
-PATH_KEYS = ("results", "figures", "out", "out_dir", "notebook", "reconstruction", "bench",
-             "timeout")
 
 
 @dataclass
@@ -162,13 +172,6 @@ class Context:
 
 
 # --------------------------------------------------------------------------- stages
-
-def _stage_present(stage: str) -> bool:
-    """Whether this checkout has the stage's entry point and config (looked up as files next
-    to this module, not on the import path, which an editable install may point elsewhere)."""
-    return (ROOT / "pipelines" / f"{stage}.py").is_file() and \
-        (ROOT / "conf" / f"{stage}.yaml").is_file()
-
 
 def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
     """Call a simulation stage function ``fn(cfg, out, overrides=...)`` as its entry point
@@ -291,211 +294,6 @@ RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablat
 
 class BadInput(Exception):
     """A stage rejected its configuration (exit status 2)."""
-
-
-# --------------------------------------------------------------------------- provenance
-
-def _key(override: str) -> str:
-    """The config key of a Hydra override (``+a.b=1`` -> ``a.b``)."""
-    return override.partition("=")[0].strip().lstrip("+~")
-
-
-def semantic_overrides(items, driver_defaults=()) -> list[str]:
-    """The overrides among ``items`` that change what a stage computes
-    (:func:`stppc.store.tracking.semantic_overrides`)."""
-    from stppc.store.tracking import semantic_overrides as semantic
-
-    return semantic(items, driver_defaults)
-
-
-def recorded_overrides(stage: str, record: dict | None, driver_defaults=None) -> list[str]:
-    """The user's overrides a run record says its stage was run with."""
-    if not record:
-        return []
-    defaults = DRIVER_DEFAULTS.get(stage, ()) if driver_defaults is None else driver_defaults
-    return semantic_overrides(record.get("overrides"), defaults)
-
-
-def read_record(path) -> dict | None:
-    """A JSON record, or None when it is absent or unreadable (the stage then counts as not
-    run)."""
-    p = Path(path)
-    try:
-        rec = json.loads(p.read_text()) if p.is_file() else None
-    except (OSError, ValueError):
-        return None
-    return rec if isinstance(rec, dict) else None
-
-
-def flatten(d: dict, prefix: str = "") -> dict:
-    """Nested dicts as ``{"a.b": value}``; lists stay whole values (``controller.c``)."""
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v:
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-_ABSENT = "(absent)"
-
-
-def differences(cfg: dict, reference: dict, ignore=()) -> list[dict]:
-    """Every key whose value in ``cfg`` differs from ``reference`` (dotted keys, in the order
-    of ``cfg``; numbers compare by value, so 52 == 52.0), without the top-level keys
-    ``ignore``: rows ``{"key", "value", "default"}``."""
-    a = flatten({k: v for k, v in cfg.items() if k not in ignore})
-    b = flatten({k: v for k, v in reference.items() if k not in ignore})
-    return [{"key": k, "value": a.get(k, _ABSENT), "default": b.get(k, _ABSENT)}
-            for k in [*a, *(k for k in b if k not in a)]
-            if a.get(k, _ABSENT) != b.get(k, _ABSENT)]
-
-
-@contextmanager
-def hydra_session():
-    """A Hydra compose session on ``conf/``, unless one is active already (inside a Hydra app
-    or :func:`reproduce`), with the stage schemas registered."""
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from pipelines.common import CONF_DIR
-
-    for stage in ("compare", "robustness"):  # their modules register their schemas
-        if _stage_present(stage):
-            __import__(f"pipelines.{stage}")
-    if GlobalHydra.instance().is_initialized():
-        yield
-        return
-    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR, job_name="reproduce"):
-        yield
-
-
-def reference_config(stage: str, driver_defaults=None) -> dict:
-    """The default config of ``stage``: composed with no overrides but the driver's own
-    (:data:`DRIVER_DEFAULTS`; ``driver_defaults=()`` for the stand-alone stage, e.g. the full
-    robustness design of ``make robustness``). Needs :func:`hydra_session`."""
-    from hydra import compose
-
-    from pipelines.common import plain
-
-    defaults = DRIVER_DEFAULTS.get(stage, ()) if driver_defaults is None else driver_defaults
-    extra = ["out_dir=reference"] if stage in SIM_STAGES else []
-    key = (stage, tuple(defaults))
-    if key not in _REFERENCE:  # the same in every call of one process: composed once
-        _REFERENCE[key] = plain(compose(config_name=CONFIG_NAME[stage],
-                                        overrides=[*defaults, *extra]))
-    return copy.deepcopy(_REFERENCE[key])
-
-
-#: Default configs composed so far (:func:`reference_config`).
-_REFERENCE: dict[tuple, dict] = {}
-
-
-def _code_columns(rec: dict) -> dict:
-    code = rec.get("code") or {}
-    return {"git_commit": code.get("git_commit"), "git_dirty": code.get("git_dirty"),
-            "fingerprint": code.get("fingerprint"), "start": rec.get("start"),
-            "wall_time_s": rec.get("wall_time_s")}
-
-
-def _run_row(stage: str, where: Path, rec: dict | None, driver_defaults=None) -> dict:
-    """Provenance row of a computing stage: status, hash, overrides and differences."""
-    row = {"stage": stage, "path": str(where), "status": "not run", "overrides": [],
-           "differences": []}
-    if rec is None:
-        return row
-    row.update(status=rec.get("status"), config_hash=rec.get("config_hash"),
-               overrides=recorded_overrides(stage, rec, driver_defaults), **_code_columns(rec))
-    from stppc.store.tracking import NON_SEMANTIC_KEYS
-
-    if isinstance(rec.get("config"), dict) and (ROOT / "conf" / f"{CONFIG_NAME[stage]}.yaml"
-                                                ).is_file():
-        row["differences"] = differences(rec["config"],
-                                         reference_config(stage, driver_defaults),
-                                         ignore=NON_SEMANTIC_KEYS)
-    return row
-
-
-def provenance(results, figures, report_cfg: dict | None = None) -> dict:
-    """What every stage of a result set was run with, against the defaults.
-
-    Reads the run records under ``results`` (simulate, compare, ablate, and robustness: the
-    full design in ``robustness_full/`` when present, as the report shows it, else the
-    reduced one of ``make reproduce``) and ``figures/run.json``, and compares each stage's
-    resolved config with :func:`reference_config`. Reads files only and composes configs.
-
-    Returns
-    -------
-    dict
-        ``paper``: True when no computing stage differs from its default; ``args``: the
-        recorded overrides as ``make reproduce ARGS`` (``STAGE:key=value`` for a single
-        stage); ``stages``: one row per stage (simulate, compare, ablate, robustness,
-        figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
-        ``value``, ``default``), config hash and code version.
-    """
-    r, fig = Path(results), Path(figures)
-    rows = []
-    with hydra_session():
-        for stage in ("simulate", "compare", "ablate"):
-            rows.append(_run_row(stage, r / stage, read_record(r / stage / "run.json")))
-        full = r / "robustness_full"
-        if (full / "robustness.parquet").is_file():
-            rows.append(_run_row("robustness", full, read_record(full / "run.json"), ()))
-        else:
-            rows.append(_run_row("robustness", r / "robustness",
-                                 read_record(r / "robustness" / "run.json")))
-        rows.append(_figures_row(fig, read_record(fig / "run.json")))
-        rows.append(_report_row(report_cfg))
-    scenario = [x for x in rows if x["stage"] in SIM_STAGES]
-    return {"paper": not any(x["differences"] for x in scenario),
-            "args": args_text({x["stage"]: x["overrides"] for x in scenario
-                               if x["status"] != "not run"}),
-            "stages": rows}
-
-
-def _figures_row(fig: Path, rec: dict | None) -> dict:
-    row = {"stage": "figures", "path": str(fig), "status": "not run", "overrides": [],
-           "differences": []}
-    if rec is None:
-        return row
-    ref = reference_config("figures")
-    params = rec.get("params") or {}
-    diff = differences(params, {k: ref.get(k) for k in params})
-    row.update(status=rec.get("status"), config_hash=rec.get("key"), differences=diff,
-               overrides=[f"{d['key']}={_value_text(d['value'])}" for d in diff],
-               **_code_columns(rec))
-    return row
-
-
-def _report_row(cfg: dict | None) -> dict:
-    row = {"stage": "report", "path": str(cfg["out"]) if cfg else "", "status": "this report",
-           "overrides": [], "differences": []}
-    if cfg:
-        diff = differences(cfg, reference_config("report"),
-                           ignore=(*PATH_KEYS, "force", "hydra"))
-        row.update(differences=diff,
-                   overrides=[f"{d['key']}={_value_text(d['value'])}" for d in diff])
-    return row
-
-
-def _value_text(v) -> str:
-    """A config value as an override would write it (``[60.0,58.0]``, ``ring``)."""
-    if isinstance(v, str):
-        return v
-    return json.dumps(v, separators=(",", ":"))
-
-
-def args_text(by_stage: dict) -> str:
-    """Per-stage override lists as one ``make reproduce ARGS`` string: an override every
-    computing stage of ``by_stage`` has is written once (it applies to them all), the others
-    as ``STAGE:override``."""
-    sim = [v for s, v in by_stage.items() if s in SIM_STAGES]
-    shared = [o for o in sim[0] if all(o in v for v in sim[1:])] if sim else []
-    items = list(shared)
-    for stage, ovs in by_stage.items():
-        items += [f"{stage}:{o}" for o in ovs if stage not in SIM_STAGES or o not in shared]
-    return " ".join(items)
 
 
 def replacement_conflict(ctx: Context, only=None) -> str | None:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from ..config.loader import RUN_PLANS
 from ..config.scenario import build_problem, stack
 from ..config.schema import ControllerConfig, StppcConfig
 from ..engine.layout import DESIGNS
@@ -130,6 +131,11 @@ def with_keys(cfg: dict, values: dict) -> dict:
             node = node[k]
         node[leaf] = value
     return out
+
+
+def _run_configs(cfg: dict) -> list[dict]:
+    """The plain config of every run of :func:`plan` (what ``config.loader.check`` builds)."""
+    return [run.cfg for run in plan(cfg)]
 
 
 def plan(cfg: dict) -> list[Run]:
@@ -380,3 +386,6 @@ def _compare_into(cfg: dict, staging) -> tuple[str, dict]:
                             for _, r in d.iterrows()
                             if r["metric"] in ("completed", "singularity_time")}
                     for label, d in designs.groupby("label", sort=False)}}
+
+
+RUN_PLANS["variants"] = _run_configs  # config.loader.check builds every run

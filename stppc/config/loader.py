@@ -199,6 +199,13 @@ def load(overrides=(), name: str = "config", out_dir=None, validate: bool = True
     return d
 
 
+#: The runs a config of several runs describes: ``"variants"`` (the compare and check configs)
+#: -> ``plan(cfg)`` returning the plain config of each run. Registered by the module that
+#: plans them (:mod:`stppc.analysis.comparison`, which the compare schema's registration
+#: imports), so that this layer does not import the analysis layer above it.
+RUN_PLANS: dict = {}
+
+
 def check(cfg: dict) -> None:
     """Build every problem a plain config describes (nothing for the figures and report
     configs, which simulate nothing); raises :class:`~stppc.errors.ConfigError`."""
@@ -209,11 +216,9 @@ def check(cfg: dict) -> None:
     if "baseline" not in cfg:
         build_problem(cfg)
         return
-    if "variants" in cfg:  # compare, check: every run of the comparison, as the stage does
-        from ..analysis import comparison
-
-        for run in comparison.plan(cfg):
-            build_problem(run.cfg)
+    if "variants" in cfg and "variants" in RUN_PLANS:  # compare, check: every run, as the
+        for run_cfg in RUN_PLANS["variants"](cfg):     # stage runs them
+            build_problem(run_cfg)
         return
     sim = {k: copy.deepcopy(v) for k, v in cfg.items()
            if k not in ("baseline", "claims", "robustness")}
