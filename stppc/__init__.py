@@ -19,6 +19,8 @@ import os
 import sys
 from pathlib import Path
 
+__all__ = ["NUMBA_CACHE_DIR", "ROOT", "compiled_sources_key"]
+
 #: The repository root of a source checkout (the parent of this package).
 ROOT = Path(__file__).resolve().parent.parent
 #: numba's compile cache of a source checkout; ``NUMBA_CACHE_DIR`` overrides it.

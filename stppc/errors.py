@@ -1,5 +1,7 @@
 """Errors raised on bad input: each names the config key and the offending value."""
 
+__all__ = ["ConfigError", "as_typed"]
+
 
 class ConfigError(ValueError):
     """An invalid configuration value."""

@@ -41,6 +41,23 @@ from ..store import io, tracking
 from . import metrics
 from .comparison import run_one
 
+__all__ = [
+    "DEFAULT_VARIANT",
+    "STANDARD_SET",
+    "SUMMARY_COLUMNS",
+    "SUMMARY_NAME",
+    "DamagedJobs",
+    "aggregate",
+    "finished_container",
+    "headline",
+    "job_dirs",
+    "job_stage",
+    "main",
+    "previous_jobs",
+    "summarise_jobs",
+    "summary_current",
+]
+
 SUMMARY_NAME = "ablation_summary.parquet"
 SUMMARY_COLUMNS = ["job", "variant", "status", "controller", "event_time", "event_agent",
                    "metric", "value", "unit", "worst_agent"]
@@ -262,6 +279,7 @@ def _status_line(summary: pd.DataFrame) -> str:
 
 
 def main(argv=None) -> int:
+    """``python -m stppc.analysis.ablation aggregate DIR``: the exit status."""
     p = argparse.ArgumentParser(prog="python -m stppc.analysis.ablation",
                                 description="Aggregate an ablation sweep directory.")
     sub = p.add_subparsers(dest="cmd", required=True)

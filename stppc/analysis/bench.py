@@ -52,6 +52,31 @@ from ..engine import kernel as engine
 from ..engine.layout import A_UMAX, G_C, NST, n_channels, n_states
 from ..engine.simulate import run_rk4
 
+__all__ = [
+    "COLUMNS",
+    "LSODA_RATIO_TARGET",
+    "TARGETS",
+    "Counted",
+    "PeakMemory",
+    "Sizes",
+    "batch_problem",
+    "bench_batch",
+    "bench_limit",
+    "bench_paper_run",
+    "bench_scale_N",
+    "bench_scale_n",
+    "chain_config",
+    "count_operations",
+    "cpu_throughput",
+    "format_table",
+    "lower_bound",
+    "main",
+    "ring_config",
+    "run_benchmarks",
+    "scaling_figure",
+    "target_rows",
+]
+
 COLUMNS = ["case", "parameter", "setting", "value", "unit", "reference", "reference_value",
            "ratio", "B", "threads", "N", "n"]
 
@@ -368,6 +393,7 @@ def _cost_per_agent_step(p: Problem, budget_s: float):
 
 
 def bench_scale_N(cfg: dict, sizes: Sizes) -> list:
+    """Cost per agent-step against the number of followers N (chain-with-chords graphs)."""
     rows, costs = [], {}
     for N in sizes.agents:
         chords = max(1, round(sizes.n_chords_per_agent * N))
@@ -384,6 +410,7 @@ def bench_scale_N(cfg: dict, sizes: Sizes) -> list:
 
 
 def bench_scale_n(cfg: dict, sizes: Sizes) -> list:
+    """Cost per agent-step against the system order n."""
     rows, costs = [], {}
     N = sizes.order_agents
     for n in sizes.orders:
@@ -606,6 +633,7 @@ def lower_bound(counts: dict, rates: dict) -> float:
 
 
 def bench_limit(cfg: dict, rows_so_far: list, ctx: dict, sizes: Sizes) -> list:
+    """The CPU's lower bound of the paper run (operations counted, measured throughput)."""
     p = ctx["problem"]
     ops = count_operations(p, t=1.0)
     thr = cpu_throughput(sizes.throughput_elements)
@@ -763,6 +791,7 @@ def _paper_config() -> dict:
 
 
 def main(argv=None) -> int:
+    """``make bench``: run the benchmarks, write ``results/bench.parquet``; the exit status."""
     from ..store import io
 
     ap = argparse.ArgumentParser(prog="python -m stppc.analysis.bench", description=__doc__.split("\n")[0])

@@ -52,6 +52,25 @@ import pandas as pd
 
 from .metrics import View
 
+__all__ = [
+    "BASELINE_STANDIN",
+    "CLAIMS",
+    "COLUMNS",
+    "STPPC_TESTS",
+    "VERDICTS",
+    "Claim",
+    "Outcome",
+    "Thresholds",
+    "claim1",
+    "claim2",
+    "claim3",
+    "claim4",
+    "claim5",
+    "claim6",
+    "claim7",
+    "evaluate",
+]
+
 COLUMNS = ["claim_id", "claim", "verdict", "measured", "threshold", "assumptions", "evidence",
            "note", "measured_value", "threshold_value"]
 VERDICTS = ("reproduced", "not reproduced", "reproduced under assumption")
@@ -103,6 +122,7 @@ def _worst(values) -> float:
 
 # ----------------------------------------------------------------------------- tests
 def claim1(m: View, ctl: dict, th: Thresholds) -> Outcome:
+    """Claim 1: every follower's error enters the performance bound before T_a and stays inside."""
     t_a = float(ctl["T_a"])
     enter = m.agents("t_enter_bounds")
     viol = m.agents("bound_violations")
@@ -116,6 +136,7 @@ def claim1(m: View, ctl: dict, th: Thresholds) -> Outcome:
 
 
 def claim2(m: View, ctl: dict, th: Thresholds) -> Outcome:
+    """Claim 2: the error converges before T_b and stays in a small range (below F_inf)."""
     f_inf = float(ctl["F_inf"])
     peak = m.agents("max_abs_zeta_after_T_b")
     settle = m.agents("settling_time")
@@ -129,6 +150,7 @@ def claim2(m: View, ctl: dict, th: Thresholds) -> Outcome:
 
 
 def claim3(m: View, ctl: dict, th: Thresholds, agent: int = 1) -> Outcome:
+    """Claim 3: in the saturation episodes of ``agent`` the bounds widen and its error stays inside."""
     f_inf = float(ctl["F_inf"])
     eps = m.episodes(agent)
     parts, dists, ok = [], [], True
@@ -165,6 +187,7 @@ def claim3(m: View, ctl: dict, th: Thresholds, agent: int = 1) -> Outcome:
 
 def claim4(base: View, stppc: View, base_unsat: View | None, th: Thresholds,
            t_end: float, sample_dt: float) -> Outcome:
+    """Claim 4: the baseline meets its barrier singularity where STPPC does not."""
     t_s = base("singularity_time")
     agent = base("singularity_agent")
     singular = not math.isnan(t_s) and t_s < t_end
@@ -189,6 +212,7 @@ def claim4(base: View, stppc: View, base_unsat: View | None, th: Thresholds,
 
 
 def claim5(m: View, ctl: dict, th: Thresholds) -> Outcome:
+    """Claim 5: the disturbance observer's normalised RMS error stays small."""
     vals = {j: m.agents(f"obs_nrmse_{j}") for j in m.orders("obs_nrmse")}
     worst = _worst(np.concatenate(list(vals.values())))
     ok = bool(all(np.all(v <= th.max_observer_nrmse) for v in vals.values()))
@@ -200,6 +224,7 @@ def claim5(m: View, ctl: dict, th: Thresholds) -> Outcome:
 
 
 def claim6(m: View, ctl: dict, th: Thresholds) -> Outcome:
+    """Claim 6: the auxiliary states L_j, U_j stay bounded (growth ratio)."""
     g = m.agents("growth_ratio_aux")
     ok = bool(np.all(np.isfinite(g)) and np.all(g <= th.max_growth))
     return Outcome(ok, _worst(g), f"growth ratio of L_j, U_j per follower: {_per_agent(g)}",
@@ -208,6 +233,7 @@ def claim6(m: View, ctl: dict, th: Thresholds) -> Outcome:
 
 
 def claim7(m: View, ctl: dict, th: Thresholds) -> Outcome:
+    """Claim 7: every closed-loop signal stays bounded and finite."""
     g = m.agents("growth_ratio_signals")
     bad = m.agents("nonfinite_samples")
     status_ok = m("status_code") == 0
@@ -221,6 +247,7 @@ def claim7(m: View, ctl: dict, th: Thresholds) -> Outcome:
 # ----------------------------------------------------------------------------- ledger
 @dataclass
 class Claim:
+    """One row of the claim ledger: the claim, its verdict and the evidence."""
     claim_id: int
     claim: str
     evidence: str

@@ -43,6 +43,42 @@ from ..store import tracking
 from . import claims as claimsmod
 from . import metrics
 
+__all__ = [
+    "BASELINE_RUN",
+    "DEFAULT_VARIANT",
+    "DESIGN_COLUMNS",
+    "DESIGN_MAIN_RUNS",
+    "DESIGN_METRICS",
+    "DESIGN_READINGS",
+    "DESIGN_SWITCHES",
+    "DESIGN_TRAJECTORIES_FILE",
+    "EXTRA_KEYS",
+    "NO_LIMITS",
+    "STPPC_RUN",
+    "VARIANTS",
+    "CheckSettings",
+    "CompareConfig",
+    "Comparison",
+    "Run",
+    "Variant",
+    "compare_stage",
+    "compute",
+    "design_controller",
+    "design_label",
+    "design_rows",
+    "design_runs",
+    "design_trajectories",
+    "designs_table",
+    "ledger",
+    "metrics_table",
+    "plan",
+    "problem_of",
+    "run_one",
+    "simulate",
+    "trajectories",
+    "with_keys",
+]
+
 #: Label of the two main runs (the scenario as configured).
 DEFAULT_VARIANT = "default"
 STPPC_RUN = "stppc"
@@ -111,6 +147,7 @@ EXTRA_KEYS = ("baseline", "variants", "designs", "claims", "gate")
 
 @dataclass
 class Run:
+    """One closed-loop run of a comparison: its name, controller, variant, config and result."""
     name: str
     controller: str
     variant: str
@@ -189,6 +226,7 @@ def run_one(cfg: dict):
 
 
 def metrics_table(runs: list[Run]) -> pd.DataFrame:
+    """The tidy metrics of every run of ``runs`` in one table."""
     return pd.concat([metrics.compute(r.result, r.cfg, run=r.name, variant=r.variant,
                                       controller=r.controller) for r in runs],
                      ignore_index=True)
@@ -204,6 +242,7 @@ def ledger(cfg: dict, runs: list[Run], table: pd.DataFrame) -> pd.DataFrame:
 
 @dataclass
 class Comparison:
+    """The compare stage's output: its runs, metrics and claim ledger."""
     runs: list
     metrics: pd.DataFrame
     claims: pd.DataFrame

@@ -50,6 +50,27 @@ from ..engine.simulate import run_rk4, run_solve_ivp
 from ..store import io, tracking
 from . import comparison
 
+__all__ = [
+    "DESIGN_METRICS",
+    "GOLDEN_METRICS",
+    "IVP",
+    "MAIN_RUNS",
+    "MAX_REL_SENSITIVITY",
+    "REL_TOL",
+    "SAFETY",
+    "SAMPLE_FRACTIONS",
+    "TIME_FLOOR_SAMPLES",
+    "check",
+    "drift",
+    "drift_rows",
+    "format_drift",
+    "make_golden",
+    "read_golden",
+    "scenario_hash",
+    "tolerances",
+    "write_golden",
+]
+
 SAFETY = 2.0
 REL_TOL = 1e-6
 TIME_FLOOR_SAMPLES = 2
@@ -254,6 +275,7 @@ def drift(golden: dict, comp: comparison.Comparison) -> pd.DataFrame:
 
 
 def read_golden(path) -> dict:
+    """The golden file of the paper scenario."""
     return io.read_json(path)
 
 
@@ -263,6 +285,7 @@ def check(cfg: dict, golden_path) -> pd.DataFrame:
 
 
 def write_golden(cfg: dict, golden_path) -> dict:
+    """Compute the golden quantities of ``cfg`` and write them to ``golden_path``."""
     gold = make_golden(cfg)
     io.write_json(gold, Path(golden_path))
     return gold

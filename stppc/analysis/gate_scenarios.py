@@ -28,6 +28,22 @@ from ..engine.simulate import run_rk4, run_solve_ivp
 from ..store import io, tracking
 from . import comparison, gate
 
+__all__ = [
+    "CHAIN3",
+    "METRICS",
+    "NO_LIMITS",
+    "SAMPLE_DT",
+    "SCENARIOS",
+    "T_END",
+    "Scenario",
+    "check",
+    "compute",
+    "drift",
+    "make_golden",
+    "runs",
+    "write_golden",
+]
+
 T_END = 5.0
 SAMPLE_DT = 0.01
 #: Metrics gated per scenario when the run has them (per follower where per follower);
@@ -181,10 +197,12 @@ def drift(golden: dict, table: pd.DataFrame) -> pd.DataFrame:
 
 
 def check(cfg: dict, golden_path) -> pd.DataFrame:
+    """Drift of the short scenarios against their golden file."""
     return drift(io.read_json(golden_path), compute(cfg))
 
 
 def write_golden(cfg: dict, golden_path) -> dict:
+    """Compute the short scenarios' golden quantities and write them to ``golden_path``."""
     gold = make_golden(cfg)
     io.write_json(gold, Path(golden_path))
     return gold

@@ -75,6 +75,23 @@ import pandas as pd
 
 from ..engine.simulate import Result
 
+__all__ = [
+    "COLUMNS",
+    "EPISODE_METRICS",
+    "EPISODE_TAIL_S",
+    "SIGNAL_BLOCKS",
+    "SIGNAL_CHANNELS",
+    "SMALLER_IS_WORSE",
+    "STATUS_CODES",
+    "View",
+    "compute",
+    "episodes",
+    "first_time_staying",
+    "growth_ratio",
+    "units",
+    "worst_over_agents",
+]
+
 COLUMNS = ["run", "controller", "variant", "agent", "metric", "value", "unit"]
 STATUS_CODES = {"ok": 0, "singular": 1, "diverged": 2}
 #: Window after the end of a saturation episode over which its effect on zeta is measured.

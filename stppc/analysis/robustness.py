@@ -81,6 +81,64 @@ from .comparison import (
     with_keys,
 )
 
+__all__ = [
+    "CALIBRATED",
+    "CI_METHODS",
+    "CLAIM_IDS",
+    "CONTROLLERS",
+    "DEFAULT",
+    "DESIGNS_FILE",
+    "DESIGN_OF_ROLE",
+    "DESIGN_OUTCOMES",
+    "DESIGN_POINTS_FILE",
+    "DESIGN_POINT_COLUMNS",
+    "EXTRA_KEYS",
+    "FILES",
+    "KINDS",
+    "ROLES",
+    "SCALES",
+    "SOBOL",
+    "CalibrationSettings",
+    "Parameter",
+    "Point",
+    "Robustness",
+    "RobustnessConfig",
+    "RobustnessSettings",
+    "calibrate",
+    "calibration_table",
+    "check_keys",
+    "claim_outcomes",
+    "compute",
+    "deciders",
+    "default_values",
+    "design",
+    "design_configs",
+    "design_fractions",
+    "design_outcome",
+    "design_points_table",
+    "effective_bins",
+    "first_order_index",
+    "fractions",
+    "make_point",
+    "match_errors",
+    "pair_bins",
+    "pair_index",
+    "parameters",
+    "peak_torque_demand",
+    "point_config",
+    "proportion_ci",
+    "refine_claim4",
+    "robustness_stage",
+    "sampling_check",
+    "sensitivity",
+    "sensitivity_figure",
+    "settings_of",
+    "simulation_config",
+    "sweep",
+    "thresholds_of",
+    "unit_values",
+]
+
 CONTROLLERS = ("stppc", "ptftc")
 CLAIM_IDS = (1, 2, 3, 4, 5, 6, 7)
 KINDS = ("uniform", "loguniform", "choice")
@@ -102,6 +160,7 @@ DESIGN_OUTCOMES = ("completes", "inside_bounds", "converged")
 # ----------------------------------------------------------------------------- config schema
 @dataclass
 class CalibrationSettings:
+    """Settings of the calibration against the paper's figures (``robustness.calibration``)."""
     top: int = 16
     maxiter: int = 20
     good_fit: float = 1.0
@@ -356,6 +415,7 @@ def default_values(cfg: dict, params: list[Parameter]) -> dict:
 
 
 def unit_values(params: list[Parameter], u: np.ndarray) -> dict:
+    """The parameter values of the unit-cube point ``u``."""
     return {p.name: p.value(x) for p, x in zip(params, u)}
 
 
@@ -390,6 +450,7 @@ class Point:
 
 def make_point(cfg: dict, params, sample: int, label: str, values: dict | None,
                sample_dt: float, point_mass: bool) -> Point:
+    """One point of the design: its STPPC and baseline configs."""
     c = point_config(cfg, params, values, sample_dt, point_mass)
     sim = simulation_config(c)
     base = {**copy.deepcopy(sim), "controller": copy.deepcopy(c["baseline"])}
@@ -1095,6 +1156,7 @@ def sampling_check(cfg: dict, params, units: np.ndarray, settings: RobustnessSet
 
 # ----------------------------------------------------------------------------- stage
 def settings_of(cfg: dict) -> RobustnessSettings:
+    """The robustness settings of a stage config."""
     r = dict(cfg.get("robustness") or {})
     cal = CalibrationSettings(**(r.pop("calibration", None) or {}))
     s = RobustnessSettings(**r, calibration=cal)
@@ -1112,12 +1174,14 @@ def settings_of(cfg: dict) -> RobustnessSettings:
 
 
 def thresholds_of(cfg: dict) -> claimsmod.Thresholds:
+    """The claim thresholds of a stage config."""
     th = cfg.get("claims")
     return th if isinstance(th, claimsmod.Thresholds) else claimsmod.Thresholds(**(th or {}))
 
 
 @dataclass
 class Robustness:
+    """The robustness stage's tables."""
     samples: pd.DataFrame
     fractions: pd.DataFrame
     sensitivity: pd.DataFrame

@@ -30,6 +30,20 @@ from pathlib import Path
 from .. import ROOT
 from ..errors import ConfigError
 
+__all__ = [
+    "CONF_DIR",
+    "RUN_PLANS",
+    "SCHEMAS",
+    "UNTYPED",
+    "check",
+    "compose",
+    "group_options",
+    "load",
+    "plain",
+    "register",
+    "schemas_of",
+]
+
 #: The Hydra config directory of the checkout (``conf/``).
 CONF_DIR = ROOT / "conf"
 #: Structured-config schemas named in the configs' defaults lists: (module, class).

@@ -74,6 +74,24 @@ from ..model.observer import OBSERVER_BASES
 from ..model.performance import F_FORMS
 from ..model.plant import DIST_FIELDS, DIST_KINDS, pendulum_coefficients
 
+__all__ = [
+    "INITIAL_RULES",
+    "IVP_METHODS",
+    "PAPER_INITIAL_STATES",
+    "PLANTS",
+    "RK4_REAL_STABILITY",
+    "SOLVERS",
+    "SPREAD_HALF_WIDTH",
+    "TOPOLOGIES",
+    "Problem",
+    "build_graph",
+    "build_problem",
+    "initial_states",
+    "paper_bound_minimum",
+    "spread_initial_states",
+    "stack",
+]
+
 SOLVERS = ("rk4", "solve_ivp")
 IVP_METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
 PLANTS = ("pendulum", "chain")

@@ -13,6 +13,22 @@ from typing import Any, Optional
 
 from ..errors import ConfigError
 
+__all__ = [
+    "UNTYPED_STAGE_SCHEMAS",
+    "ControllerConfig",
+    "DisturbanceConfig",
+    "FiguresConfig",
+    "LeaderConfig",
+    "PlantConfig",
+    "ReportConfig",
+    "SaturationConfig",
+    "ScenarioConfig",
+    "SolverConfig",
+    "StppcConfig",
+    "TopologyConfig",
+    "check_closed",
+]
+
 
 @dataclass
 class PlantConfig:
@@ -59,6 +75,7 @@ class TopologyConfig:
 
 @dataclass
 class LeaderConfig:
+    """The leader y_0 = amplitude sin(omega t + phase) (Section 4)."""
     amplitude: float = 1.5
     omega: float = 0.5
     phase: float = 0.0
@@ -83,6 +100,7 @@ class SaturationConfig:
 
 @dataclass
 class ControllerConfig:
+    """Gains, bounds and switches of a controller design (``conf/controller``)."""
     name: str = "stppc"
     c: list = field(default_factory=lambda: [52.0, 58.0])
     gamma: list = field(default_factory=lambda: [13.0, 17.0])
@@ -130,6 +148,7 @@ class ControllerConfig:
 
 @dataclass
 class SolverConfig:
+    """The integrator, its step and the sampling of the outputs."""
     name: str = "rk4"
     dt: float = 1.0e-3
     sample_dt: float = 1.0e-3
@@ -153,6 +172,7 @@ class ScenarioConfig:
 
 @dataclass
 class StppcConfig:
+    """The simulation config of one closed loop (``conf/config.yaml``)."""
     plant: PlantConfig = field(default_factory=PlantConfig)
     topology: TopologyConfig = field(default_factory=TopologyConfig)
     leader: LeaderConfig = field(default_factory=LeaderConfig)

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 from numba import njit
 
+__all__ = ["LAMBDA_FORMS", "compensator_rate"]
+
 #: Forms of the auxiliary system (``controller.lambda_form``).
 LAMBDA_FORMS = {"published": 0, "linear": 1}
 

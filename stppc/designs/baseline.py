@@ -13,6 +13,8 @@ import math
 
 from numba import njit
 
+__all__ = ["actuator_fault", "predefined_time_term", "prescribed_time_bound", "sig"]
+
 
 @njit(cache=True)
 def prescribed_time_bound(t, f_0, f_inf, t_p, kappa):

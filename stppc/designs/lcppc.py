@@ -27,6 +27,14 @@ import math
 
 from numba import njit
 
+__all__ = [
+    "level_error",
+    "normalized_error",
+    "performance_function",
+    "transformed_error",
+    "virtual_control",
+]
+
 
 @njit(cache=True)
 def performance_function(t, rho_0, rho_inf, decay):

@@ -8,6 +8,81 @@ from __future__ import annotations
 
 from numba import njit
 
+__all__ = [
+    "A_BETA",
+    "A_F0",
+    "A_FINF",
+    "A_GU",
+    "A_RHO",
+    "A_TAU",
+    "A_UBAR",
+    "A_UMAX",
+    "A_UMIN",
+    "BLOCKS",
+    "CONTROLLERS",
+    "C_AWBS",
+    "C_LCPPC",
+    "C_OPEN",
+    "C_PTFTC",
+    "C_STPPC",
+    "DESIGNS",
+    "F_ADAPT",
+    "F_AUX",
+    "F_AUXTOP",
+    "F_CTRL",
+    "F_FFORM",
+    "F_LAMFORM",
+    "F_OBS",
+    "F_OBSBASE",
+    "F_SHIFT",
+    "F_THETA",
+    "G_BL",
+    "G_BU",
+    "G_C",
+    "G_GAMMA",
+    "G_K",
+    "G_KCUB",
+    "G_KD",
+    "G_KLIN",
+    "G_KSIN",
+    "G_R",
+    "G_RHO0",
+    "G_RHOINF",
+    "G_SIGMA",
+    "G_TH0",
+    "G_X0",
+    "NA",
+    "NBLK",
+    "NF",
+    "NG",
+    "NS",
+    "NSC",
+    "NST",
+    "SCALAR_CHANNELS",
+    "STATUS_NAMES",
+    "ST_AGENT",
+    "ST_CODE",
+    "ST_NSAMP",
+    "ST_TIME",
+    "S_AF",
+    "S_CLAM",
+    "S_KAPPA",
+    "S_LAMP",
+    "S_LOFF",
+    "S_LOM",
+    "S_LPH",
+    "S_MU",
+    "S_PTG",
+    "S_RHOL",
+    "S_TA",
+    "S_TB",
+    "S_TP",
+    "channel_names",
+    "n_channels",
+    "n_states",
+    "state_slices",
+]
+
 # gains[b, i, j, :] per agent i and chain index j (G_K, G_RHO0, G_RHOINF: lcppc's k_j and
 # rho_j(0), rho_j,inf; the level-1 entries of G_RHO0, G_RHOINF are unused, level 1 uses F_0, F_inf)
 (G_C, G_GAMMA, G_SIGMA, G_R, G_KD, G_BL, G_BU, G_KSIN, G_KLIN, G_KCUB, G_X0, G_TH0, G_K, G_RHO0,
@@ -51,6 +126,7 @@ def n_states(n):
 
 
 def state_slices(n: int) -> dict:
+    """Per-agent state slots of system order ``n`` (6n + 1 states) by name."""
     return {
         "x": slice(0, n),
         "w_f": slice(n, 2 * n - 1),
@@ -73,4 +149,5 @@ def channel_names(n: int) -> list[str]:
 
 @njit(cache=True)
 def n_channels(n):
+    """Output channels per agent of system order ``n``."""
     return NSC + NBLK * n

@@ -56,6 +56,34 @@ from pathlib import Path
 from ..errors import ConfigError
 from .layout import NBLK, NSC
 
+__all__ = [
+    "DISK_ROW_FRACTION",
+    "DISK_SAMPLE_FRACTION",
+    "IVP_MEMORY_FACTOR",
+    "IVP_SECONDS_PER_AGENT_SAMPLE",
+    "IVP_SECONDS_PER_AGENT_STEP",
+    "MAX_HOURS",
+    "MAX_STEPS",
+    "MEMORY_FACTOR",
+    "MEMORY_FRACTION",
+    "MEMORY_OVERHEAD",
+    "PROGRESS_AFTER_S",
+    "REFERENCE",
+    "SECONDS_PER_AGENT_STEP",
+    "SECONDS_PER_OUTPUT_BYTE",
+    "SECONDS_PER_ROW_WRITTEN",
+    "SHARED_MACHINE_FACTOR",
+    "Estimate",
+    "available_memory",
+    "check",
+    "describe",
+    "estimate",
+    "from_counts",
+    "max_hours",
+    "show_progress",
+    "wall_seconds",
+]
+
 #: Peak memory of a run over the bytes of its kernel output array (measured 2.27 ... 2.34
 #: for the RK4 path, see the module docstring).
 MEMORY_FACTOR = 2.5

@@ -13,6 +13,8 @@ import threading
 
 from tqdm import tqdm
 
+__all__ = ["Poller", "bar", "enabled", "track"]
+
 _ON = ("1", "true", "yes", "on")
 _OFF = ("0", "false", "no", "off")
 

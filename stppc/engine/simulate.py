@@ -30,6 +30,18 @@ from .layout import (
     n_states,
 )
 
+__all__ = [
+    "CHUNK_SECONDS",
+    "STOP_CHUNK_SECONDS",
+    "Precompile",
+    "Result",
+    "order_kernels_cached",
+    "precompile_orders",
+    "run_rk4",
+    "run_solve_ivp",
+    "trajectories_table",
+]
+
 
 @dataclass
 class Result:

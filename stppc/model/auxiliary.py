@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from numba import njit
 
+__all__ = ["AUX_TOP_READINGS", "auxiliary_rate", "auxiliary_top"]
+
 #: Readings of the top of the chain (L_{n+1}, U_{n+1}).
 AUX_TOP_READINGS = {"algebraic": 0, "integrated": 1}
 

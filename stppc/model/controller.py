@@ -5,6 +5,18 @@ from __future__ import annotations
 
 from numba import njit
 
+__all__ = [
+    "ADAPTIVE_FORMS",
+    "THETA_PLACEMENTS",
+    "adaptive_rate",
+    "control_law",
+    "dsc_filter_rate",
+    "error_coordinate",
+    "saturation",
+    "virtual_control",
+    "virtual_control_first",
+]
+
 #: Where the theta term of eq. (40) sits.
 THETA_PLACEMENTS = {"divided": 0, "multiplied": 1}
 #: Grouping of the adaptive laws (41), (57), (72).

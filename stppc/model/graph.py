@@ -14,6 +14,22 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order
 
+__all__ = [
+    "GENERATED",
+    "EdgeError",
+    "Graph",
+    "GraphError",
+    "base_edges",
+    "chain_with_chords",
+    "from_arrays",
+    "from_edges",
+    "generated",
+    "has_spanning_tree_from_leader",
+    "max_chords",
+    "ring",
+    "validate",
+]
+
 
 class GraphError(ValueError):
     """Invalid communication topology."""

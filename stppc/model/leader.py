@@ -7,6 +7,8 @@ import math
 import numpy as np
 from numba import njit
 
+__all__ = ["leader_derivative", "leader_derivatives"]
+
 
 @njit(cache=True)
 def leader_derivative(t, amplitude, omega, phase, offset, k):

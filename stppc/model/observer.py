@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from numba import njit
 
+__all__ = ["OBSERVER_BASES", "observer_estimate", "observer_rate"]
+
 OBSERVER_BASES = {"state": 0, "barrier": 1}
 
 

@@ -11,6 +11,14 @@ import math
 
 from numba import njit
 
+__all__ = [
+    "F_FORMS",
+    "barrier_partials",
+    "barrier_transform",
+    "performance_bound",
+    "shift_function",
+]
+
 #: Registry of forms of the finite-time performance function F(t) (eq. 5).
 F_FORMS = {"paper": 0, "normalized": 1, "exponential": 2}
 

@@ -17,6 +17,15 @@ import math
 import numpy as np
 from numba import njit
 
+__all__ = [
+    "DIST_FIELDS",
+    "DIST_KINDS",
+    "disturbance",
+    "nonlinearity",
+    "pendulum_coefficients",
+    "torque_demand",
+]
+
 #: Disturbance component kinds (columns of a component row: kind, amplitude, omega, phase, t_on,
 #: t_off).
 DIST_KINDS = {"none": 0, "sine": 1, "step": 2, "pulse": 3}

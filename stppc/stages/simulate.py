@@ -12,6 +12,8 @@ from ..config.scenario import build_problem
 from ..engine.simulate import trajectories_table
 from ..store import tracking
 
+__all__ = ["simulate_stage"]
+
 
 def simulate_stage(cfg: dict, out_dir, overrides=None) -> dict:
     """Run one closed-loop simulation and commit ``trajectories.parquet`` and ``run.json``

@@ -33,6 +33,31 @@ import pandas as pd
 from ..engine import progress
 from . import io, tracking
 
+__all__ = [
+    "ALIASES",
+    "BASE_COLUMNS",
+    "CATALOG_PATH",
+    "DAMAGED",
+    "DEFAULT_ROOTS",
+    "IDENTITY",
+    "PREFIXES",
+    "NotACatalog",
+    "build",
+    "count_records",
+    "damage_of",
+    "damaged_row",
+    "flatten",
+    "legacy",
+    "load",
+    "main",
+    "order",
+    "override_items",
+    "record_dirs",
+    "record_files",
+    "row",
+    "upgrade",
+]
+
 CATALOG_PATH = Path("results") / "catalog.parquet"
 DEFAULT_ROOTS = ("results", "multirun", "outputs")
 #: The fixed columns, in this order; ``docs/CATALOG.md`` says what each holds and in which
@@ -404,6 +429,7 @@ def load(path=CATALOG_PATH) -> pd.DataFrame:
 
 
 def main(argv=None) -> int:
+    """``python -m stppc.store.catalog``: rebuild the run catalog; the exit status."""
     ap = argparse.ArgumentParser(prog="python -m stppc.store.catalog", description=__doc__.split(
         "\n\n")[0])
     ap.add_argument("--root", action="append", help="directory to scan (repeatable; default: "

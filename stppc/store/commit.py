@@ -71,6 +71,56 @@ from pathlib import Path
 
 from .osutil import _FAULT, fault_point, process_alive  # noqa: F401  (re-exported)
 
+__all__ = [
+    "ATTEMPTS",
+    "CONTAINER_EXTRAS",
+    "LOCK_NAME",
+    "MOVED_ASIDE",
+    "NAME_MAX",
+    "NON_SEMANTIC_KEYS",
+    "OLD_PREFIX",
+    "PATH_MAX",
+    "RECORD_NAME",
+    "SIDECAR_SUFFIX",
+    "STAGING_PREFIX",
+    "SWEEP_LOCK_NAME",
+    "UNSEALED_KEYS",
+    "Holder",
+    "RunBusy",
+    "RunDamaged",
+    "Staging",
+    "attempts",
+    "cached_sha256",
+    "canonical_config",
+    "check_target",
+    "commit_container",
+    "config_hash",
+    "damage_text",
+    "file_sha256",
+    "forget_digests",
+    "holder",
+    "host_name",
+    "leftovers",
+    "load_verified",
+    "lock",
+    "manifest",
+    "read_table",
+    "record_attempt",
+    "record_stage",
+    "recover",
+    "run_state",
+    "seal_of",
+    "sealed",
+    "set_aside",
+    "set_aside_strays",
+    "sidecar",
+    "strays",
+    "swap_in",
+    "tidy",
+    "verified_run",
+    "verify",
+]
+
 RECORD_NAME = "run.json"
 SIDECAR_SUFFIX = ".stppc"
 LOCK_NAME = "lock"
@@ -120,6 +170,7 @@ def sidecar(target) -> Path:
 
 
 def host_name() -> str:
+    """This host's name, as the store's records and staging names carry it."""
     return socket.gethostname() or "host"
 
 
@@ -253,6 +304,7 @@ def _container(record_path: Path) -> bool:
 
 @dataclass(frozen=True)
 class Holder:
+    """The process holding a run's lock, as its lock file names it."""
     pid: int
     host: str
     config_hash: str
@@ -539,6 +591,7 @@ def manifest(run_dir, names) -> dict:
 
 
 def seal_of(record: dict) -> str:
+    """sha256 of a record without its unsealed keys (the seal)."""
     body = {k: v for k, v in record.items() if k not in UNSEALED_KEYS}
     blob = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()

@@ -23,6 +23,21 @@ from typing import TYPE_CHECKING
 
 from .osutil import fault_point, process_alive
 
+__all__ = [
+    "TMP_NAME",
+    "CorruptFileError",
+    "host_name",
+    "parquet_metadata",
+    "read_json",
+    "read_parquet",
+    "tmp_writer",
+    "verify_parquet",
+    "write_bytes",
+    "write_json",
+    "write_parquet",
+    "writer_alive",
+]
+
 if TYPE_CHECKING:
     import pandas as pd
     import pyarrow as pa
@@ -141,6 +156,7 @@ def verify_parquet(path) -> None:
 
 
 def parquet_metadata(path) -> dict:
+    """The key-value metadata of a parquet file (raises CorruptFileError)."""
     import pyarrow.parquet as pq
 
     path = Path(path)
@@ -174,6 +190,7 @@ def write_json(obj, path) -> Path:
 
 
 def read_json(path) -> dict:
+    """A JSON file (raises CorruptFileError when it does not parse)."""
     path = Path(path)
     try:
         with open(path) as fh:

@@ -8,6 +8,8 @@ import os
 import signal
 import time
 
+__all__ = ["fault_point", "process_alive"]
+
 _FAULT = {"count": 0}
 
 

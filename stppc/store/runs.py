@@ -53,6 +53,43 @@ import pandas as pd
 
 from . import catalog, io, tracking
 
+__all__ = [
+    "COMMON",
+    "CONDITION",
+    "EXIT_DAMAGED",
+    "EXIT_NOT_FOUND",
+    "HEADLINE",
+    "LABELS",
+    "MAX_KEYS",
+    "OPTIONS",
+    "OUTCOME",
+    "POSITIONALS",
+    "Key",
+    "RunNotFound",
+    "RunUnverified",
+    "beyond",
+    "cmd_compare",
+    "cmd_list",
+    "cmd_show",
+    "column_for",
+    "compare_rows",
+    "default_columns",
+    "group_choice",
+    "key_of",
+    "load_catalog",
+    "main",
+    "parse",
+    "parser",
+    "resolve",
+    "row_of",
+    "sweep_overrides",
+    "swept_keys",
+    "table",
+    "values_of",
+    "varying_config",
+    "where",
+]
+
 EXIT_NOT_FOUND = 2
 #: Exit status of ``show`` and ``compare`` on a run that does not verify.
 EXIT_DAMAGED = 1
@@ -71,7 +108,7 @@ CONDITION = re.compile(r"^\s*(?P<key>[^=!<>]+?)\s*(?P<op>==|!=|>=|<=|=|>|<)\s*(?
 
 
 class RunNotFound(LookupError):
-    pass
+    """No run, or more than one, matches what the user named."""
 
 
 class RunUnverified(RuntimeError):
@@ -445,6 +482,7 @@ def _cell(key: Key, value, sweep, digits: int) -> str:
 
 
 def cmd_list(args, df: pd.DataFrame) -> int:
+    """``runs list``: one line per run, filtered; the exit status."""
     if args.status:
         df = df[df["status"] == args.status]
     if args.controller:
@@ -487,6 +525,7 @@ def cmd_list(args, df: pd.DataFrame) -> int:
 
 
 def cmd_show(args, df: pd.DataFrame) -> int:
+    """``runs show``: one run's record, verified; the exit status."""
     from . import commit as store
 
     r = resolve(df, args.run)
@@ -598,6 +637,7 @@ def compare_rows(rows, metrics, rtol: float, atol: float, changed: bool = False)
 
 
 def cmd_compare(args, df: pd.DataFrame) -> int:
+    """``runs compare``: runs side by side, what differs marked; the exit status."""
     rows = [resolve(df, run) for run in args.runs]
     if len(rows) < 2:
         raise RunNotFound("compare needs at least two runs")
@@ -758,6 +798,7 @@ def parse(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> int:
+    """``python -m stppc.store.runs``: the exit status."""
     args = parse(argv)
     try:
         df = load_catalog(args.root, args.catalog, save=args.save)

@@ -33,6 +33,42 @@ from pathlib import Path
 
 from .commit import NON_SEMANTIC_KEYS, canonical_config, config_hash  # noqa: F401
 
+__all__ = [
+    "FOREIGN_PARTIAL_AGE_S",
+    "KEY_PACKAGES",
+    "PARTIAL_GLOB",
+    "PRESENTATION_ONLY",
+    "RECORD_NAME",
+    "TERMINAL_STATUSES",
+    "THREAD_ENV",
+    "StageFailed",
+    "Timer",
+    "code_fingerprint",
+    "code_version",
+    "current_job",
+    "current_set",
+    "fingerprint_files",
+    "headline_metrics",
+    "job_context",
+    "load_record",
+    "now_iso",
+    "override_key",
+    "overrides_conflict",
+    "package_versions",
+    "read_record_quietly",
+    "remove_partial",
+    "result_set",
+    "reusable",
+    "reuse",
+    "reused_record",
+    "run_record",
+    "semantic_overrides",
+    "set_conflict",
+    "thread_env",
+    "tracked_container",
+    "tracked_run",
+]
+
 KEY_PACKAGES = ("numpy", "scipy", "numba", "pandas", "pyarrow", "hydra-core", "omegaconf",
                 "matplotlib")
 RECORD_NAME = "run.json"
@@ -109,6 +145,7 @@ def fingerprint_files() -> list[str]:
 
 @lru_cache(maxsize=1)
 def package_versions() -> dict:
+    """Versions of Python and the packages that decide the results."""
     out = {"python": platform.python_version()}
     for name in KEY_PACKAGES:
         try:
@@ -120,10 +157,12 @@ def package_versions() -> dict:
 
 def now_iso() -> str:
     # microseconds: a sweep tells the records it wrote from older ones by start time
+    """The time now (UTC, ISO 8601, microseconds)."""
     return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
 class Timer:
+    """Start, end and wall time of a run, for its record."""
     def __init__(self):
         self.start_iso = now_iso()
         self._t0 = time.perf_counter()

@@ -36,6 +36,38 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+__all__ = [
+    "BOUND_COLOR",
+    "CAPTIONS",
+    "LEADER_COLOR",
+    "LIMIT_COLOR",
+    "MAX_SIDE_PX",
+    "PENDULUM_UNITS",
+    "SAT_COLOR",
+    "SING_COLOR",
+    "STYLE",
+    "VERDICT_COLORS",
+    "agents_of",
+    "fig1_topology",
+    "fig2_tracking",
+    "fig6_baseline",
+    "fig7_observer",
+    "fig8_auxiliary",
+    "fig_ablation",
+    "fig_agent",
+    "fig_claims",
+    "fig_designs_rms",
+    "fig_designs_tracking",
+    "intervals",
+    "legend_right",
+    "one_agent",
+    "order_of",
+    "pixel_size",
+    "render",
+    "shade",
+    "style",
+]
+
 STYLE = Path(__file__).resolve().parent / "style" / "stppc.mplstyle"
 
 #: Units of the pendulum example of Section 4 (y = angle w, x_2 = angular rate W, u = torque).
@@ -114,6 +146,7 @@ def order_of(traj: pd.DataFrame) -> int:
 
 
 def agents_of(traj: pd.DataFrame) -> list[int]:
+    """The followers of a trajectories table, in order."""
     return sorted(int(a) for a in pd.unique(traj["agent"]))
 
 
