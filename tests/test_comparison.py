@@ -25,7 +25,7 @@ def stage_dir(compare_cfg, tmp_path_factory):
 def test_plan_same_scenario_for_both_controllers(compare_cfg):
     runs = comparison.plan(compare_cfg)
     stppc, base = runs[0], runs[1]
-    assert (stppc.name, stppc.model.controller) == ("stppc", "stppc")
+    assert (stppc.name, stppc.controller) == ("stppc", "stppc")
     assert (base.name, base.controller) == ("baseline", "ptftc")
     for key in ("plant", "topology", "leader", "disturbance", "saturation", "solver",
                 "scenario"):

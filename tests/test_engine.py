@@ -191,6 +191,7 @@ def test_precompile_worker_runs_the_order_it_is_given(monkeypatch, paper_cfg):
     warm = simulate.precompile_orders([short, short], skip=(3,))
     assert len(started) == 1  # one worker for order 2, none for the skipped order
     warm.wait()
-    _, err = started[0].communicate()
+    err = started[0].stderr.read()  # its config went in on stdin, already closed
+    started[0].wait()
     assert started[0].returncode == 0, err
     assert simulate.precompile_orders([short], skip=(2,)).procs == []

@@ -417,7 +417,7 @@ CHECKS = [
     Check(r"\.venv/bin/python -m pipelines\.simulate(?! -m).*", check_simulate),
     Check(r"\.venv/bin/python -m pipelines\.compare out_dir=\S+", check_compare),
     Check(r"\.venv/bin/python -m pipelines\.ablate -m .*", check_ablate_sweep),
-    Check(r"\.venv/bin/python -m stppc\.ablation aggregate multirun/ablate/<time>",
+    Check(r"\.venv/bin/python -m stppc\.analysis\.ablation aggregate multirun/ablate/<time>",
           check_aggregate, lambda s: s.replace("multirun/ablate/<time>", "$LAST_ABLATION")),
     Check(r"\.venv/bin/python -m pipelines\.robustness robustness\.samples=\d+", check_robustness,
           _append("robustness.check_samples=2 robustness.calibration.maxiter=1 solver.t_end=3")),
@@ -428,9 +428,9 @@ CHECKS = [
           _append("solver.t_end=2")),
     Check(r"\.venv/bin/python -m pipelines\.simulate -m hydra/launcher=joblib .*",
           check_resumable_sweep),
-    Check(r"\.venv/bin/python -m stppc\.runs list .*", check_runs_list),
-    Check(r"\.venv/bin/python -m stppc\.runs show .*", check_runs_show),
-    Check(r"\.venv/bin/python -m stppc\.runs compare .*", check_runs_compare),
+    Check(r"\.venv/bin/python -m stppc\.store\.runs list .*", check_runs_list),
+    Check(r"\.venv/bin/python -m stppc\.store\.runs show .*", check_runs_show),
+    Check(r"\.venv/bin/python -m stppc\.store\.runs compare .*", check_runs_compare),
     Check(r"make check.*", check_gate),
 ]
 #: The plain `make reproduce` is checked as the paper set's first build, then as the refused

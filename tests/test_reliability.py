@@ -223,7 +223,7 @@ def test_sweep_killed_while_writing_a_table_resumes_every_job_once(tmp_path):
 
 def test_cleanup_keeps_the_temporary_file_of_a_live_writer(tmp_path):
     """A second process cleaning a run directory never deletes a write in progress."""
-    code = ("import sys, time; from pathlib import Path; from stppc.store.commit import io; "
+    code = ("import sys, time; from pathlib import Path; from stppc.store import io; "
             "print(io._tmp_path(Path(sys.argv[1]) / 'x.parquet'), flush=True); time.sleep(60)")
     writer = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
                               stdout=subprocess.PIPE, text=True, env=_env())

@@ -266,7 +266,7 @@ def test_sweep_command_of_the_catalog_doc_prints_its_table(cfg, tmp_path, monkey
     """docs/CATALOG.md shows one command and its output for a sweep; the same command on a
     sweep of the same keys prints a table of the same columns."""
     doc = (ROOT / "docs" / "CATALOG.md").read_text()
-    m = re.search(r"```console\n\$ (python -m stppc\.runs list[^\n]*)\n(.*?)```", doc,
+    m = re.search(r"```console\n\$ (python -m stppc\.store\.runs list[^\n]*)\n(.*?)```", doc,
                   re.DOTALL)
     assert m, "docs/CATALOG.md has no console example of `python -m stppc.store.runs list`"
     argv = shlex.split(m.group(1))[3:]

@@ -302,14 +302,14 @@ def test_lock_names_its_holder_and_frees_on_exit(tmp_path):
     with store.lock(t, "a" * 64, "simulate") as me:
         held = store.holder(t)
         assert held == me and held.pid == os.getpid()
-        code = ("import sys; from stppc.store.commit import commit as store; "
+        code = ("import sys; from stppc.store import commit as store; "
                 "store.lock(sys.argv[1], 'b' * 64, 'simulate').__enter__()")
         p = subprocess.run([sys.executable, "-c", code, str(t)], cwd=ROOT, capture_output=True,
                            text=True, timeout=60, check=False)
         assert p.returncode != 0 and "RunBusy" in p.stderr
         assert f"pid {os.getpid()}" in p.stderr and "aaaaaaaaaaaa" in p.stderr
         # the same config waits (here at most 0.3 s) instead of stopping at once
-        code_same = ("import sys; from stppc.store.commit import commit as store; "
+        code_same = ("import sys; from stppc.store import commit as store; "
                      "store.lock(sys.argv[1], 'a' * 64, 'simulate', wait_s=0.3).__enter__()")
         q = subprocess.run([sys.executable, "-c", code_same, str(t)], cwd=ROOT,
                            capture_output=True, text=True, timeout=60, check=False)

@@ -273,7 +273,7 @@ def test_second_writer_with_another_config_stops_naming_the_holder_same_config_r
         tmp_path):
     out = tmp_path / "run"
     args = ["pipelines.simulate", *SHORT, f"out_dir={out}"]
-    first = _start(args, STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="6")
+    first = _start(args, STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="15")  # outlasts the two runs below on a loaded machine
     try:
         held = _wait_for_holder(out)
         assert held.pid == first.pid
