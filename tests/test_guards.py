@@ -19,8 +19,6 @@ from stppc.errors import ConfigError
 from stppc.store import commit as store
 from stppc.store import tracking
 
-pytestmark = [pytest.mark.unit]
-
 ROOT = Path(__file__).resolve().parent.parent
 #: The request of hours the issue names: 1,000 agents for t_end = 5e4 s.
 HOURS_OF_WORK = {"topology": {"n_agents": 1000}, "solver": {"t_end": 5e4, "sample_dt": 10.0}}

@@ -21,7 +21,7 @@ from stppc.errors import ConfigError
 from stppc.store import catalog, runs, tracking
 from stppc.store import commit as store
 
-pytestmark = [pytest.mark.unit]
+pytestmark = [pytest.mark.faults]
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_figures import synthetic

@@ -25,7 +25,7 @@ from stppc.store import catalog, io, tracking
 from stppc.store import commit as store
 from tests.conftest import compose_plain
 
-pytestmark = [pytest.mark.unit]
+pytestmark = [pytest.mark.faults]
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
