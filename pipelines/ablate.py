@@ -46,10 +46,6 @@ class AblationSummary(Callback):
         print(f"ablation: {ablation._status_line(summary)} -> {sweep_dir / ablation.SUMMARY_NAME}")
 
 
-def _key(override: str) -> str:
-    return override.split("=", 1)[0].lstrip("+~")
-
-
 def expected_jobs(sweep, exclude) -> list[str]:
     """The job directory names Hydra gives the jobs of one sweep of the standard set (its
     ``override_dirname``: the job's overrides, sorted, without ``exclude``)."""
@@ -60,7 +56,7 @@ def expected_jobs(sweep, exclude) -> list[str]:
     names = []
     for batch in BasicSweeper.split_arguments(parsed, None):
         for job in batch:
-            kept = sorted(o for o in job if _key(o) not in exclude)
+            kept = sorted(o for o in job if tracking.override_key(o) not in exclude)
             names.append(",".join(kept))
     return names
 
@@ -71,8 +67,8 @@ def standard_set(cfg: dict, out_dir, overrides=None) -> dict:
     interrupted set resumes), aggregate exactly those jobs and commit the sweep directory's
     record (:func:`stppc.store.tracking.tracked_container`)."""
     build_problem(cfg)  # bad input stops here, before any job
-    passed = [o for o in overrides or [] if _key(o) not in NON_SWEEP_KEYS]
-    exclude = sorted({*NON_SWEEP_KEYS, *(_key(o) for o in passed)})
+    passed = [o for o in overrides or [] if tracking.override_key(o) not in NON_SWEEP_KEYS]
+    exclude = sorted({*NON_SWEEP_KEYS, *(tracking.override_key(o) for o in passed)})
 
     def produce(cfg: dict, target: Path):
         codes = []

@@ -10,6 +10,8 @@ import json
 from contextlib import contextmanager
 from pathlib import Path
 
+from stppc.store.tracking import semantic_overrides
+
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("simulate", "compare", "ablate", "robustness", "figures", "report")
 SIM_STAGES = ("simulate", "compare", "ablate", "robustness")
@@ -34,19 +36,6 @@ def _stage_present(stage: str) -> bool:
     return (ROOT / "pipelines" / f"{stage}.py").is_file() and \
         (ROOT / "conf" / f"{stage}.yaml").is_file()
 
-
-
-def _key(override: str) -> str:
-    """The config key of a Hydra override (``+a.b=1`` -> ``a.b``)."""
-    return override.partition("=")[0].strip().lstrip("+~")
-
-
-def semantic_overrides(items, driver_defaults=()) -> list[str]:
-    """The overrides among ``items`` that change what a stage computes
-    (:func:`stppc.store.tracking.semantic_overrides`)."""
-    from stppc.store.tracking import semantic_overrides as semantic
-
-    return semantic(items, driver_defaults)
 
 
 def recorded_overrides(stage: str, record: dict | None, driver_defaults=None) -> list[str]:

@@ -61,7 +61,6 @@ from pipelines.provenance import (  # noqa: F401  (the driver's names, re-export
     STAGES,
     _code_columns,
     _figures_row,
-    _key,
     _report_row,
     _run_row,
     _stage_present,
@@ -76,6 +75,7 @@ from pipelines.provenance import (  # noqa: F401  (the driver's names, re-export
     reference_config,
     semantic_overrides,
 )
+from stppc.store.tracking import override_key
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Default locations; ``--name NAME`` puts a result set at ``results/NAME``, ``reports/build/NAME``.
@@ -129,8 +129,8 @@ class Context:
         then its own."""
         shared = self.overrides if stage in SIM_STAGES else []
         own = self.stage_overrides.get(stage, [])
-        given = {_key(o) for o in [*shared, *own]}
-        defaults = [o for o in DRIVER_DEFAULTS.get(stage, ()) if _key(o) not in given]
+        given = {override_key(o) for o in [*shared, *own]}
+        defaults = [o for o in DRIVER_DEFAULTS.get(stage, ()) if override_key(o) not in given]
         return [*shared, *defaults, *own]
 
     def requested(self, stage: str) -> list[str]:
