@@ -28,8 +28,14 @@ NUMBA_CACHE_DIR = ROOT / ".numba_cache"
 
 
 
+#: Sources of the kernel's compile-time constants (the array layout, the design registry's
+#: codes and columns), which use no ``njit`` themselves.
+_CONSTANT_SOURCES = ("engine/layout.py", "designs/")
+
+
 def compiled_sources_key(package_dir=None) -> str:
-    """Hash of the package's sources that numba compiles (those that use ``njit``).
+    """Hash of the package's sources that numba compiles (those that use ``njit``, and those
+    whose constants the kernels bake in: the layout and the designs).
 
     The engine's kernels inline the equation functions of other modules, and numba's disk
     cache checks only the file that defines each kernel: after an edit of, say,
@@ -39,8 +45,9 @@ def compiled_sources_key(package_dir=None) -> str:
     here = Path(package_dir) if package_dir else Path(__file__).resolve().parent
     for p in sorted(here.rglob("*.py")):  # every subpackage
         text = p.read_bytes()
-        if b"njit" in text:
-            h.update(p.relative_to(here).as_posix().encode() + b"\0" + text)
+        rel = p.relative_to(here).as_posix()
+        if b"njit" in text or rel.startswith(_CONSTANT_SOURCES):
+            h.update(rel.encode() + b"\0" + text)
     return h.hexdigest()[:16]
 
 

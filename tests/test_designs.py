@@ -10,20 +10,26 @@ at the end check the lcppc and awbs equations in the kernel against their module
 """
 
 import copy
+import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import compose_plain
+from conftest import CONF, compose_plain
 from stage_configs import compose_stage
 
 import pipelines.robustness  # noqa: F401  (registers robustness_schema)
+from stppc import designs
 from stppc.analysis import comparison
 from stppc.analysis import robustness as rob
 from stppc.config.scenario import build_problem, stack
-from stppc.designs import awbs, lcppc
+from stppc.config.schema import ControllerConfig
+from stppc.designs import REGISTRY, awbs, lcppc
+from stppc.designs.base import Design
+from stppc.engine import layout
 from stppc.engine.kernel import initial_state, observe_flat, rhs_flat
 from stppc.engine.layout import A_F0, DESIGNS, channel_names, n_channels, n_states
 from stppc.engine.simulate import run_rk4, run_solve_ivp
@@ -39,6 +45,24 @@ CASES = {
     "lcppc": ("controller.k=[1.3375,-29.25]", "controller.k[1]"),
     "awbs": ("controller.c_lambda=0.4", "controller.c_lambda"),
 }
+#: Plausible single bugs of the designs' equations for ``make mutants`` (tools/mutants.py reads
+#: this literal): (id, file, text, replacement, what it breaks); each must be caught by the
+#: gate and, without it, by the design's tests here.
+DESIGN_MUTANTS = (
+    ("D01", "stppc/designs/lcppc.py", "return (rho_0 - rho_inf) * e + rho_inf, -decay",
+     "return (rho_0 - rho_inf) * e + 0.99 * rho_inf, -decay",
+     "lcppc: rho_inf of the exponential performance function 1 % low"),
+    ("D02", "stppc/designs/lcppc.py", "return math.log((1.0 + xi) / (1.0 - xi))",
+     "return 0.5 * math.log((1.0 + xi) / (1.0 - xi))",
+     "lcppc: transformed error artanh(xi) instead of 2 artanh(xi)"),
+    ("D03", "stppc/designs/lcppc.py", "return x_next - alpha", "return x_next + alpha",
+     "lcppc: next level's error x_{j+1} + alpha_j"),
+    ("D04", "stppc/designs/awbs.py", "return -c_lam * lam + du", "return -c_lam * lam - du",
+     "awbs (linear reading): sign of Delta u in the rate of lambda"),
+    ("D05", "stppc/engine/kernel.py", "if (aux_on or (awbs_on and j == n - 1)) else 0.0",
+     "if (aux_on or (awbs_on and j == 0)) else 0.0",
+     "awbs: lambda compensates the first error coordinate instead of the last"),
+)
 NO_LIMITS = ["saturation=none"]
 #: tests/test_engine.py::test_rk4_matches_solve_ivp_unsaturated
 IVP_ATOL = 1e-6
@@ -288,17 +312,52 @@ def test_published_lambda_never_leaves_zero_so_awbs_is_stppc_with_fixed_bounds()
 
 
 def test_design_defaults_in_schema_match_the_controller_files():
-    """The schema's defaults of the design keys are the values of conf/controller/*.yaml (a
+    """Each design's schema defaults are the values of its conf/controller/<name>.yaml (a
     config built without the group file gets the same design)."""
-    from stppc.config.schema import ControllerConfig
-
     d = ControllerConfig()
-    lc = design_cfg("lcppc")["controller"]
-    aw = design_cfg("awbs")["controller"]
-    for key in ("k", "rho_0", "rho_inf", "rho_decay"):
-        assert copy.deepcopy(getattr(d, key)) == lc[key], key
-    for key in ("c_lambda", "mu", "lambda_form"):
-        assert getattr(d, key) == aw[key], key
+    for design in REGISTRY:
+        if design.schema is None or not (Path(CONF) / "controller" / f"{design.name}.yaml").exists():
+            continue
+        ctl = design_cfg(design.name)["controller"]
+        for f in dataclasses.fields(design.schema):
+            if f.name != "name":
+                assert copy.deepcopy(getattr(d, f.name)) == ctl[f.name], (design.name, f.name)
+
+
+def test_registry_derives_the_layout_schema_and_benchmark():
+    """Kernel codes are registry positions; every design's columns have one index each after
+    the shared ones; the schema holds every design's keys; the benchmark lists every design
+    that is benchmarked, as a main run or a derived one."""
+    assert layout.CONTROLLERS == {d.name: k for k, d in enumerate(REGISTRY)}
+    for what, table, core in (("gains", layout.GAIN, layout.CORE_GAINS),
+                              ("scen", layout.SCEN, layout.CORE_SCEN),
+                              ("flags", layout.FLAG, layout.CORE_FLAGS)):
+        own = [c for d in REGISTRY for c in getattr(d, what)]
+        assert list(table) == [*core, *own] and list(table.values()) == list(range(len(table)))
+    assert (layout.NG, layout.NS, layout.NF) == (len(layout.GAIN), len(layout.SCEN),
+                                                 len(layout.FLAG))
+    names = {f.name for f in dataclasses.fields(ControllerConfig)}
+    for design in REGISTRY:
+        if design.schema is not None:
+            assert {f.name for f in dataclasses.fields(design.schema)} <= names
+    assert DESIGNS == tuple(d.name for d in REGISTRY if d.benchmarked)
+    for design in REGISTRY:
+        if design.benchmarked:
+            assert (design.name in comparison.DESIGN_SWITCHES) != (
+                design.name in comparison.DESIGN_MAIN_RUNS), design.name
+
+
+def test_registry_refuses_a_shared_column_and_a_gap_in_the_codes(monkeypatch):
+    """Two designs declaring one column would share its index, and a code that is not the
+    design's position would run another design's block: the registry check refuses both."""
+    clash = Design("clash", len(REGISTRY), "test", gains=(lcppc.DESIGN.gains[0],))
+    monkeypatch.setattr(designs, "REGISTRY", (*REGISTRY, clash))
+    with pytest.raises(ValueError, match="not unique"):
+        designs._check_registry()
+    gap = Design("gap", len(REGISTRY) + 1, "test")
+    monkeypatch.setattr(designs, "REGISTRY", (*REGISTRY, gap))
+    with pytest.raises(ValueError, match="codes"):
+        designs._check_registry()
 
 
 # ----------------------------------------------------------------------------- compare stage

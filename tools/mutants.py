@@ -24,6 +24,7 @@ a summary printed: the kill rate of the non-equivalent mutants with and without 
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import queue
 import re
@@ -59,7 +60,6 @@ class Mutant:
 
 C, O, A, B = "stppc/model/controller.py", "stppc/model/observer.py", "stppc/model/auxiliary.py", "stppc/designs/baseline.py"
 P, L, M, CL = "stppc/model/performance.py", "stppc/model/leader.py", "stppc/analysis/metrics.py", "stppc/analysis/claims.py"
-LC, AW, E = "stppc/designs/lcppc.py", "stppc/designs/awbs.py", "stppc/engine/kernel.py"
 
 MUTANTS = (
     # ---- controller (eqs. 2, 21, 22, 40, 41, 56, 57, 71, 72)
@@ -177,21 +177,21 @@ MUTANTS = (
            "for run, ids, label in readings]\n            conditional = sorted({i for "
            "ids, _, alt in alternatives if alt.passed",
            "ledger: conditional on the readings that pass instead of those that fail"),
-    # ---- benchmark designs (lcppc: Bechlioulis-Rovithakis; awbs: Chen-Ge-Ren)
-    Mutant("D01", LC, "return (rho_0 - rho_inf) * e + rho_inf, -decay",
-           "return (rho_0 - rho_inf) * e + 0.99 * rho_inf, -decay",
-           "lcppc: rho_inf of the exponential performance function 1 % low"),
-    Mutant("D02", LC, "return math.log((1.0 + xi) / (1.0 - xi))",
-           "return 0.5 * math.log((1.0 + xi) / (1.0 - xi))",
-           "lcppc: transformed error artanh(xi) instead of 2 artanh(xi)"),
-    Mutant("D03", LC, "return x_next - alpha", "return x_next + alpha",
-           "lcppc: next level's error x_{j+1} + alpha_j"),
-    Mutant("D04", AW, "return -c_lam * lam + du", "return -c_lam * lam - du",
-           "awbs (linear reading): sign of Delta u in the rate of lambda"),
-    Mutant("D05", E, "if (aux_on or (awbs_on and j == n - 1)) else 0.0",
-           "if (aux_on or (awbs_on and j == 0)) else 0.0",
-           "awbs: lambda compensates the first error coordinate instead of the last"),
 )
+
+
+def design_mutants(root=ROOT) -> tuple:
+    """The designs' mutants: ``DESIGN_MUTANTS`` of tests/test_designs.py, where a design's
+    tests live (read as a literal, without importing the test module), as :class:`Mutant`."""
+    tree = ast.parse((root / "tests" / "test_designs.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "DESIGN_MUTANTS" for t in node.targets):
+            return tuple(Mutant(*m) for m in ast.literal_eval(node.value))
+    return ()
+
+
+MUTANTS = MUTANTS + design_mutants()
 
 
 def check_mutants(mutants, root=ROOT) -> None:

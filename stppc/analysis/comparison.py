@@ -36,8 +36,9 @@ import pandas as pd
 from ..config.loader import RUN_PLANS
 from ..config.scenario import build_problem, stack
 from ..config.schema import ControllerConfig, StppcConfig
+from ..designs import REGISTRY
 from ..engine.layout import DESIGNS
-from ..engine.simulate import Result, run_rk4, run_solve_ivp, trajectories_table
+from ..engine.simulate import Result, solve, trajectories_table
 from ..errors import as_typed
 from ..store import tracking
 from . import claims as claimsmod
@@ -200,29 +201,17 @@ def problem_of(run: Run):
 
 
 def simulate(runs: list[Run]) -> list[Run]:
-    """Validate every run, then simulate them: one batch of the RK4 kernel when the solver is
-    ``rk4``, else one ``solve_ivp`` call per run. Fills ``run.result``."""
+    """Validate every run, then simulate them as one batch with the solver of the first
+    (:func:`stppc.engine.simulate.solve`). Fills ``run.result``."""
     problems = [problem_of(r) for r in runs]
-    sol = runs[0].cfg["solver"]
-    if sol["name"] == "rk4":
-        results = run_rk4(stack(problems))
-    else:
-        results = [run_solve_ivp(p, method=sol["method"], rtol=sol["rtol"], atol=sol["atol"],
-                                 max_step=sol.get("max_step") or float("inf"))
-                   for p in problems]
-    for r, res in zip(runs, results):
+    for r, res in zip(runs, solve(stack(problems), runs[0].cfg["solver"])):
         r.result = res
     return runs
 
 
 def run_one(cfg: dict):
     """Validate ``cfg`` and simulate it with the configured solver; returns the Result."""
-    problem = build_problem(cfg)
-    sol = cfg["solver"]
-    if sol["name"] == "rk4":
-        return run_rk4(problem, parallel=False)[0]
-    return run_solve_ivp(problem, method=sol["method"], rtol=sol["rtol"], atol=sol["atol"],
-                         max_step=sol.get("max_step") or float("inf"))
+    return solve(build_problem(cfg), cfg["solver"], parallel=False)[0]
 
 
 def metrics_table(runs: list[Run]) -> pd.DataFrame:
@@ -263,17 +252,16 @@ def compute(cfg: dict) -> Comparison:
 
 
 # ----------------------------------------------------------------------------- designs
-#: What turns the STPPC controller node into each benchmark design's (the switches of
-#: conf/controller/<name>.yaml; the designs' own keys are fields of the schema, whose defaults
-#: are those files' values, tests/test_designs.py). stppc and ptftc are the two main runs.
-DESIGN_SWITCHES = {
-    "lcppc": {"name": "lcppc", "observer": False, "aux": False, "shift": False},
-    "awbs": {"name": "awbs", "aux": False},
-}
+#: What turns the STPPC controller node into each benchmark design's that is not a main run
+#: (its record's ``switches``, the switches of conf/controller/<name>.yaml; the designs' own
+#: keys are fields of the schema, whose defaults are those files' values,
+#: tests/test_designs.py).
+DESIGN_SWITCHES = {d.name: dict(d.switches) for d in REGISTRY
+                   if d.benchmarked and d.main_run is None}
 #: Designs also compared under another reading (row label ``<design>[key=value]``).
-DESIGN_READINGS = (("awbs", "lambda_form", "linear"),)
-#: The main run that is each design's row.
-DESIGN_MAIN_RUNS = {"stppc": STPPC_RUN, "ptftc": BASELINE_RUN}
+DESIGN_READINGS = tuple((d.name, key, value) for d in REGISTRY for key, value in d.readings)
+#: The main run that is each design's row (stppc and the baseline).
+DESIGN_MAIN_RUNS = {d.name: d.main_run for d in REGISTRY if d.benchmarked and d.main_run}
 
 
 def design_controller(ctl: dict, design: str) -> dict:

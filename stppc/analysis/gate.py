@@ -46,7 +46,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..config.scenario import build_problem, stack
-from ..engine.simulate import run_rk4, run_solve_ivp
+from ..engine.simulate import solve
 from ..store import io, tracking
 from . import comparison
 
@@ -106,12 +106,9 @@ def _gated_runs(cfg: dict, *, half_step=False, ivp=False) -> list:
     if half_step:
         c["solver"]["dt"] = 0.5 * float(c["solver"]["dt"])
     runs = comparison.plan(c) + (comparison.design_runs(c) if c.get("designs", True) else [])
-    if ivp:
-        for r in runs:
-            r.result = run_solve_ivp(build_problem(r.cfg), **IVP)
-    else:
-        for r, res in zip(runs, run_rk4(stack([build_problem(r.cfg) for r in runs]))):
-            r.result = res
+    solver = {"name": "solve_ivp", **IVP} if ivp else {"name": "rk4"}
+    for r, res in zip(runs, solve(stack([build_problem(r.cfg) for r in runs]), solver)):
+        r.result = res
     return runs
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..config.scenario import build_problem, stack
-from ..engine.simulate import run_rk4, run_solve_ivp
+from ..engine.simulate import solve
 from ..store import io, tracking
 from . import comparison, gate
 
@@ -139,17 +139,14 @@ def runs(cfg: dict, *, half_step=False) -> list[comparison.Run]:
 
 def _metrics(cfg: dict, *, half_step=False, ivp=False) -> pd.DataFrame:
     rs = runs(cfg, half_step=half_step)
-    if ivp:
-        for r in rs:
-            r.result = run_solve_ivp(build_problem(r.cfg), **gate.IVP)
-    else:
-        # one kernel batch per plant order (the batch needs one state size)
-        by_order: dict = {}
-        for r in rs:
-            by_order.setdefault(int(r.cfg["plant"].get("order", 2)), []).append(r)
-        for group in by_order.values():
-            for r, res in zip(group, run_rk4(stack([build_problem(r.cfg) for r in group]))):
-                r.result = res
+    solver = {"name": "solve_ivp", **gate.IVP} if ivp else {"name": "rk4"}
+    # one batch per plant order (a batch needs one state size)
+    by_order: dict = {}
+    for r in rs:
+        by_order.setdefault(int(r.cfg["plant"].get("order", 2)), []).append(r)
+    for group in by_order.values():
+        for r, res in zip(group, solve(stack([build_problem(r.cfg) for r in group]), solver)):
+            r.result = res
     return comparison.metrics_table(rs)
 
 

@@ -11,7 +11,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..designs.awbs import LAMBDA_FORMS
+from ..designs import REGISTRY
+from ..designs.keys import (
+    boolean,
+    choice,
+    integer,
+    number,
+    per_agent,
+    per_agent_order,
+)
 from ..engine.layout import (
     A_BETA,
     A_F0,
@@ -28,44 +36,41 @@ from ..engine.layout import (
     F_AUXTOP,
     F_CTRL,
     F_FFORM,
-    F_LAMFORM,
     F_OBS,
     F_OBSBASE,
     F_SHIFT,
     F_THETA,
+    FLAG,
     G_BL,
     G_BU,
     G_C,
     G_GAMMA,
-    G_K,
     G_KCUB,
     G_KD,
     G_KLIN,
     G_KSIN,
     G_R,
-    G_RHO0,
-    G_RHOINF,
     G_SIGMA,
     G_TH0,
     G_X0,
+    GAIN,
     NA,
     NF,
     NG,
     NS,
     S_AF,
-    S_CLAM,
     S_KAPPA,
     S_LAMP,
     S_LOFF,
     S_LOM,
     S_LPH,
-    S_MU,
     S_PTG,
-    S_RHOL,
     S_TA,
     S_TB,
     S_TP,
+    SCEN,
 )
+from ..engine.simulate import IVP_METHODS, SOLVERS
 from ..errors import ConfigError
 from ..model import graph as graphmod
 from ..model.auxiliary import AUX_TOP_READINGS
@@ -76,11 +81,9 @@ from ..model.plant import DIST_FIELDS, DIST_KINDS, pendulum_coefficients
 
 __all__ = [
     "INITIAL_RULES",
-    "IVP_METHODS",
     "PAPER_INITIAL_STATES",
     "PLANTS",
     "RK4_REAL_STABILITY",
-    "SOLVERS",
     "SPREAD_HALF_WIDTH",
     "TOPOLOGIES",
     "Problem",
@@ -92,8 +95,6 @@ __all__ = [
     "stack",
 ]
 
-SOLVERS = ("rk4", "solve_ivp")
-IVP_METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
 PLANTS = ("pendulum", "chain")
 TOPOLOGIES = ("edges", "ring", "chain_chords")
 #: |lambda dt| bound of classical RK4 on the negative real axis.
@@ -141,63 +142,6 @@ class Problem:
                 self.indptr[b], self.indices[b], self.weights[b], self.pins[b])
 
 
-# ----------------------------------------------------------------------------- checks
-def _num(key, value, *, positive=False, nonneg=False, finite=True):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(key, value, "must be a number")
-    v = float(value)
-    if finite and not math.isfinite(v):
-        raise ConfigError(key, value, "must be finite")
-    if positive and not v > 0:
-        raise ConfigError(key, value, "must be > 0")
-    if nonneg and not v >= 0:
-        raise ConfigError(key, value, "must be >= 0")
-    return v
-
-
-def _choice(key, value, options):
-    if value not in options:
-        raise ConfigError(key, value, f"unknown option; choose one of {sorted(options)}")
-    return options[value] if isinstance(options, dict) else value
-
-
-def _bool(key, value):
-    if not isinstance(value, bool):
-        raise ConfigError(key, value, "must be true or false")
-    return value
-
-
-def _per_agent_order(key, value, n_agents, order, **kw):
-    """A length-n list (same for every agent) or an N x n nested list -> (N, n) array."""
-    if not isinstance(value, (list, tuple)):
-        raise ConfigError(key, value, f"must be a list of {order} values (one per order j) "
-                          f"or {n_agents} such lists (one per agent)")
-    if len(value) and all(isinstance(r, (list, tuple)) for r in value):
-        if len(value) != n_agents or any(len(r) != order for r in value):
-            raise ConfigError(key, value, f"expected {n_agents} lists of {order} values")
-        rows = [[_num(f"{key}[{i}][{j}]", x, **kw) for j, x in enumerate(r)]
-                for i, r in enumerate(value)]
-        return np.array(rows, dtype=float)
-    if len(value) != order:
-        raise ConfigError(key, value, f"expected {order} values (system order n = {order})")
-    row = [_num(f"{key}[{j}]", x, **kw) for j, x in enumerate(value)]
-    return np.tile(np.array(row, dtype=float), (n_agents, 1))
-
-
-def _per_agent(key, value, n_agents, **kw):
-    if isinstance(value, (list, tuple)):
-        if len(value) != n_agents:
-            raise ConfigError(key, value, f"expected one value per agent ({n_agents})")
-        return np.array([_num(f"{key}[{i}]", x, **kw) for i, x in enumerate(value)])
-    return np.full(n_agents, _num(key, value, **kw))
-
-
-def _int(key, value, *, low=0):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ConfigError(key, value, f"must be an integer >= {low}")
-    return int(value)
-
-
 def build_graph(topo: dict) -> graphmod.Graph:
     """Validate ``topology`` and build the graph.
 
@@ -207,19 +151,19 @@ def build_graph(topo: dict) -> graphmod.Graph:
     ``n_agents`` followers, plus ``n_chords`` random chords drawn with ``seed``
     (:func:`stppc.model.graph.generated`). Every graph must have a directed spanning tree rooted at
     the leader (Section 2.1, Lemma 1)."""
-    kind = _choice("topology.kind", topo.get("kind", "edges"), TOPOLOGIES)
+    kind = choice("topology.kind", topo.get("kind", "edges"), TOPOLOGIES)
     n_agents = topo.get("n_agents")
     if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 1:
         raise ConfigError("topology.n_agents", n_agents, "must be an integer >= 1")
     if kind in graphmod.GENERATED:
-        n_chords = _int("topology.n_chords", topo.get("n_chords", 0))
+        n_chords = integer("topology.n_chords", topo.get("n_chords", 0))
         most = graphmod.max_chords(kind, n_agents)
         if n_chords > most:
             raise ConfigError("topology.n_chords", n_chords,
                               f"at most {most} chords fit on topology.kind={kind} with {n_agents} followers "
                               f"(N(N-1) = {n_agents * (n_agents - 1)} ordered pairs i != j, "
                               f"{n_agents * (n_agents - 1) - most} of them already edges)")
-        seed = _int("topology.seed", topo.get("seed", 0))
+        seed = integer("topology.seed", topo.get("seed", 0))
         return graphmod.generated(kind, n_agents, n_chords, seed)
     edges = topo.get("edges", [])
     if not isinstance(edges, (list, tuple)):
@@ -235,7 +179,7 @@ def build_graph(topo: dict) -> graphmod.Graph:
     if not isinstance(pins, (list, tuple)) or len(pins) != n_agents:
         raise ConfigError("topology.pins", pins, f"expected a list of {n_agents} pins b_i")
     for i, b in enumerate(pins):
-        _num(f"topology.pins[{i}]", b, nonneg=True)
+        number(f"topology.pins[{i}]", b, nonneg=True)
     try:
         return graphmod.from_edges(n_agents, edges, pins)
     except graphmod.EdgeError as exc:
@@ -253,7 +197,7 @@ def _disturbance_array(dist_cfg, n_agents, order):
         key = f"disturbance.components[{k}]"
         if not isinstance(c, dict):
             raise ConfigError(key, c, "must be a mapping")
-        kind = _choice(f"{key}.kind", c.get("kind", "sine"), {k_: v for k_, v in DIST_KINDS.items() if k_ != "none"})
+        kind = choice(f"{key}.kind", c.get("kind", "sine"), {k_: v for k_, v in DIST_KINDS.items() if k_ != "none"})
         j = c.get("j", 1)
         if isinstance(j, bool) or not isinstance(j, int) or not 1 <= j <= order:
             raise ConfigError(f"{key}.j", j, f"must be an integer in 1..{order}")
@@ -264,10 +208,10 @@ def _disturbance_array(dist_cfg, n_agents, order):
             agents = [ag - 1]
         else:
             raise ConfigError(f"{key}.agent", ag, f"must be 'all' or an integer in 1..{n_agents}")
-        row = [float(kind), _num(f"{key}.amplitude", c.get("amplitude", 0.0)),
-               _num(f"{key}.omega", c.get("omega", 0.0)), _num(f"{key}.phase", c.get("phase", 0.0)),
-               _num(f"{key}.t_on", c.get("t_on", 0.0)),
-               _num(f"{key}.t_off", c.get("t_off", math.inf), finite=False)]
+        row = [float(kind), number(f"{key}.amplitude", c.get("amplitude", 0.0)),
+               number(f"{key}.omega", c.get("omega", 0.0)), number(f"{key}.phase", c.get("phase", 0.0)),
+               number(f"{key}.t_on", c.get("t_on", 0.0)),
+               number(f"{key}.t_off", c.get("t_off", math.inf), finite=False)]
         for i in agents:
             per.setdefault((i, j - 1), []).append(row)
     m = max([len(v) for v in per.values()], default=1)
@@ -278,23 +222,23 @@ def _disturbance_array(dist_cfg, n_agents, order):
 
 
 def _plant_coefficients(plant, order):
-    kind = _choice("plant.kind", plant.get("kind", "pendulum"), PLANTS)
+    kind = choice("plant.kind", plant.get("kind", "pendulum"), PLANTS)
     if kind == "pendulum":
         if order != 2:
             raise ConfigError("plant.order", order, "the pendulum plant has order n = 2")
-        m = _num("plant.mass", plant.get("mass"), positive=True)
-        g = _num("plant.gravity", plant.get("gravity"), nonneg=True)
-        l_ = _num("plant.length", plant.get("length"), positive=True)
-        J = _num("plant.inertia", plant.get("inertia"), positive=True)
-        f = _num("plant.friction", plant.get("friction"), nonneg=True)
+        m = number("plant.mass", plant.get("mass"), positive=True)
+        g = number("plant.gravity", plant.get("gravity"), nonneg=True)
+        l_ = number("plant.length", plant.get("length"), positive=True)
+        J = number("plant.inertia", plant.get("inertia"), positive=True)
+        f = number("plant.friction", plant.get("friction"), nonneg=True)
         return pendulum_coefficients(m, g, l_, J, f)
     vals = []
     for name in ("k_sin", "k_lin", "k_cub"):
         v = plant.get(name)
         if not isinstance(v, (list, tuple)) or len(v) != order:
             raise ConfigError(f"plant.{name}", v, f"expected {order} values (plant.order)")
-        vals.append(np.array([_num(f"plant.{name}[{j}]", x) for j, x in enumerate(v)]))
-    gu = _num("plant.input_gain", plant.get("input_gain", 1.0), positive=True)
+        vals.append(np.array([number(f"plant.{name}[{j}]", x) for j, x in enumerate(v)]))
+    gu = number("plant.input_gain", plant.get("input_gain", 1.0), positive=True)
     return vals[0], vals[1], vals[2], gu
 
 
@@ -369,7 +313,7 @@ def initial_states(spec, n_agents: int, order: int) -> np.ndarray:
     x0 = np.zeros((n_agents, order))
     for i, r in enumerate(spec):
         for j, x in enumerate(r):
-            x0[i, j] = _num(f"{key}[{i}][{j}]", x)
+            x0[i, j] = number(f"{key}[{i}][{j}]", x)
     return x0
 
 
@@ -379,11 +323,11 @@ def _deferred_and_settling_times(ctl) -> tuple[float, float]:
     into the bounds by the deferred time T_a > 0, and F(t) of eq. (5) then shrinks them to
     F_inf by the settling time T_b (Section 4: enters before T_a = 0.56 s, converges before
     T_b = 3 s); with T_a >= T_b the bounds would be at F_inf before they constrain anything."""
-    t_a = _num("controller.T_a", ctl.get("T_a"))
+    t_a = number("controller.T_a", ctl.get("T_a"))
     if not t_a > 0:
         raise ConfigError("controller.T_a", ctl.get("T_a"),
                           "must be > 0 (the deferred time T_a > 0 of the shift function, eq. 4)")
-    t_b = _num("controller.T_b", ctl.get("T_b"))
+    t_b = number("controller.T_b", ctl.get("T_b"))
     if not t_b > 0:
         raise ConfigError("controller.T_b", ctl.get("T_b"),
                           "must be > 0 (the settling time T_b of F(t), eq. 5)")
@@ -451,69 +395,26 @@ def _check_bound_positive(ctl, form, f0, finf, t_b) -> None:
         f"decreasing on [0, T_b), as eq. (5) states)")
 
 
-# ----------------------------------------------------------------------------- designs
-def _require_off(ctl, design, keys, why) -> None:
-    """Refuse a switch of the STPPC structure that a benchmark design does not have."""
-    for key in keys:
-        if _bool(f"controller.{key}", ctl.get(key)):
-            raise ConfigError(f"controller.{key}", ctl.get(key),
-                              f"must be false for controller.name={design}: {why}")
+class _Columns:
+    """The writer a design's array builder fills its columns through (by name,
+    :class:`stppc.designs.base.Design`)."""
 
+    def __init__(self, gains, scen, flags, f0, finf):
+        self._gains, self._scen, self._flags = gains, scen, flags
+        self.n_agents, self.order = gains.shape[0], gains.shape[1]
+        self.F_0, self.F_inf = f0, finf
 
-def _levels(key, value, n_agents, order, **kw):
-    """A per-level list for the levels j = 2..n (n - 1 values, or one such list per agent)
-    -> (N, n - 1) array."""
-    what = (f"{order - 1} values, one per level j = 2..{order} (level 1 uses controller.F_0, "
-            "controller.F_inf)")
-    nested = isinstance(value, (list, tuple)) and len(value) and all(
-        isinstance(r, (list, tuple)) for r in value)
-    if not isinstance(value, (list, tuple)) or (not nested and len(value) != order - 1):
-        raise ConfigError(key, value, f"must be a list of {what}")
-    return _per_agent_order(key, value, n_agents, order - 1, **kw)
+    def gain(self, name, values) -> None:
+        """Set ``gains[:, :, name]`` (a scalar or an (N, n) array)."""
+        self._gains[..., GAIN[name]] = values
 
+    def scen(self, name, value) -> None:
+        """Set ``scen[name]``."""
+        self._scen[SCEN[name]] = value
 
-def _lcppc_arrays(ctl, N, order, f0, finf, gains, scen) -> None:
-    """Validate the lcppc keys (:mod:`stppc.designs.lcppc`) and set its kernel arrays.
-
-    ``k`` (n gains k_j > 0), ``rho_0`` and ``rho_inf`` (levels j = 2..n, rho_j,0 > rho_j,inf >
-    0; level 1 is F_0 > F_inf), ``rho_decay`` (l > 0, every level). lcppc has no observer, no
-    auxiliary system and no shift function; its unused adaptive and observer gains are zeroed
-    so that theta_j and the observer states stay 0."""
-    _require_off(ctl, "lcppc", ("observer", "aux", "shift"),
-                 "the low-complexity controller (Bechlioulis-Rovithakis) has no observer, no "
-                 "auxiliary system and no shift function; its bounds are exponential from "
-                 "rho_1(0) = F_0 and need |zeta_i(0)| < F_0")
-    gains[..., G_K] = _per_agent_order("controller.k", ctl.get("k"), N, order, positive=True)
-    rho0 = _levels("controller.rho_0", ctl.get("rho_0"), N, order, positive=True)
-    rhoinf = _levels("controller.rho_inf", ctl.get("rho_inf"), N, order, positive=True)
-    if np.any(rho0 <= rhoinf):
-        raise ConfigError("controller.rho_0", ctl.get("rho_0"),
-                          f"must exceed controller.rho_inf={ctl.get('rho_inf')} at every level "
-                          "(rho_j decreases from rho_j,0 to rho_j,inf)")
-    gains[:, 0, G_RHO0] = f0
-    gains[:, 0, G_RHOINF] = finf
-    gains[:, 1:, G_RHO0] = rho0
-    gains[:, 1:, G_RHOINF] = rhoinf
-    scen[S_RHOL] = _num("controller.rho_decay", ctl.get("rho_decay"), positive=True)
-    gains[..., G_TH0] = 0.0
-    gains[..., G_KD] = 0.0
-
-
-def _awbs_arrays(ctl, scen, flags) -> None:
-    """Validate the awbs keys (:mod:`stppc.designs.awbs`) and set its kernel arrays: ``c_lambda`` >
-    1/2 (Chen-Ge-Ren's condition, which makes lambda lambda' < 0 outside the ball), ``mu`` > 0
-    and ``lambda_form``; the bounds are fixed (``aux`` false)."""
-    _require_off(ctl, "awbs", ("aux",),
-                 "awbs keeps the bounds fixed (P_l = P_u = F) and compensates the saturation "
-                 "with the auxiliary state lambda of Chen-Ge-Ren instead of eq. (9)")
-    c_lam = _num("controller.c_lambda", ctl.get("c_lambda"), positive=True)
-    if not c_lam > 0.5:
-        raise ConfigError("controller.c_lambda", ctl.get("c_lambda"),
-                          "must be > 1/2 (Chen, Ge and Ren 2011: lambda lambda' <= "
-                          "-(c_lambda - 1/2) lambda^2 - |z_n Delta u|)")
-    scen[S_CLAM] = c_lam
-    scen[S_MU] = _num("controller.mu", ctl.get("mu"), positive=True)
-    flags[F_LAMFORM] = _choice("controller.lambda_form", ctl.get("lambda_form"), LAMBDA_FORMS)
+    def flag(self, name, value) -> None:
+        """Set ``flags[name]`` (an int)."""
+        self._flags[FLAG[name]] = value
 
 
 def build_problem(cfg: dict) -> Problem:
@@ -529,19 +430,20 @@ def build_problem(cfg: dict) -> Problem:
         raise ConfigError("plant.order", order, "must be an integer >= 2")
     g = build_graph(cfg["topology"])
     N = g.n_agents
-    name = _choice("controller.name", ctl.get("name"), CONTROLLERS)
+    name = choice("controller.name", ctl.get("name"), CONTROLLERS)
+    design = REGISTRY[name]
 
     # solver
-    sname = _choice("solver.name", sol.get("name"), {s: s for s in SOLVERS})
-    dt = _num("solver.dt", sol.get("dt"), positive=True)
-    t_end = _num("solver.t_end", sol.get("t_end"), positive=True)
-    sample_dt = _num("solver.sample_dt", sol.get("sample_dt"), positive=True)
+    sname = choice("solver.name", sol.get("name"), {s: s for s in SOLVERS})
+    dt = number("solver.dt", sol.get("dt"), positive=True)
+    t_end = number("solver.t_end", sol.get("t_end"), positive=True)
+    sample_dt = number("solver.sample_dt", sol.get("sample_dt"), positive=True)
     if sname == "solve_ivp":
-        _choice("solver.method", sol.get("method"), {m: m for m in IVP_METHODS})
-        _num("solver.rtol", sol.get("rtol"), positive=True)
-        _num("solver.atol", sol.get("atol"), positive=True)
+        choice("solver.method", sol.get("method"), {m: m for m in IVP_METHODS})
+        number("solver.rtol", sol.get("rtol"), positive=True)
+        number("solver.atol", sol.get("atol"), positive=True)
         if sol.get("max_step") is not None:
-            _num("solver.max_step", sol.get("max_step"), positive=True, finite=False)
+            number("solver.max_step", sol.get("max_step"), positive=True, finite=False)
     ratio = sample_dt / dt
     if sname == "rk4" and abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
         raise ConfigError("solver.sample_dt", sol.get("sample_dt"),
@@ -550,7 +452,7 @@ def build_problem(cfg: dict) -> Problem:
         raise ConfigError("solver.sample_dt", sol.get("sample_dt"), "longer than solver.t_end")
 
     # controller
-    per = lambda k, **kw: _per_agent_order(f"controller.{k}", ctl.get(k), N, order, **kw)
+    per = lambda k, **kw: per_agent_order(f"controller.{k}", ctl.get(k), N, order, **kw)
     gains = np.zeros((N, order, NG))
     gains[..., G_C] = per("c", positive=True)
     gains[..., G_GAMMA] = per("gamma", positive=True)
@@ -566,10 +468,10 @@ def build_problem(cfg: dict) -> Problem:
     gains[..., G_KCUB] = k_cub
     gains[..., G_X0] = initial_states(scn.get("initial_states"), N, order)
 
-    tau = _num("controller.tau", ctl.get("tau"), positive=True)
-    beta = _num("controller.beta", ctl.get("beta"), positive=True)
-    f0 = _num("controller.F_0", ctl.get("F_0"), positive=True)
-    finf = _num("controller.F_inf", ctl.get("F_inf"), positive=True)
+    tau = number("controller.tau", ctl.get("tau"), positive=True)
+    beta = number("controller.beta", ctl.get("beta"), positive=True)
+    f0 = number("controller.F_0", ctl.get("F_0"), positive=True)
+    finf = number("controller.F_inf", ctl.get("F_inf"), positive=True)
     if not f0 > finf:
         raise ConfigError("controller.F_0", ctl.get("F_0"),
                           f"must exceed controller.F_inf={finf} (F must decrease to F_inf)")
@@ -580,8 +482,8 @@ def build_problem(cfg: dict) -> Problem:
                           f"{RK4_REAL_STABILITY * tau * beta:.3g} s set by the DSC filter "
                           f"(controller.tau={tau}, controller.beta={beta})")
     sat = cfg["saturation"]
-    u_min = _per_agent("saturation.u_min", sat.get("u_min"), N)
-    u_max = _per_agent("saturation.u_max", sat.get("u_max"), N)
+    u_min = per_agent("saturation.u_min", sat.get("u_min"), N)
+    u_max = per_agent("saturation.u_max", sat.get("u_max"), N)
     if np.any(u_min >= 0):
         raise ConfigError("saturation.u_min", sat.get("u_min"), "must be < 0 (eq. 2)")
     if np.any(u_max <= 0):
@@ -594,41 +496,39 @@ def build_problem(cfg: dict) -> Problem:
     agent[:, A_UMIN] = u_min
     agent[:, A_UMAX] = u_max
     agent[:, A_GU] = gu
-    agent[:, A_RHO] = _num("controller.fault_rho", ctl.get("fault_rho", 1.0), positive=True)
-    agent[:, A_UBAR] = _num("controller.fault_bias", ctl.get("fault_bias", 0.0))
+    agent[:, A_RHO] = number("controller.fault_rho", ctl.get("fault_rho", 1.0), positive=True)
+    agent[:, A_UBAR] = number("controller.fault_bias", ctl.get("fault_bias", 0.0))
 
     lead = cfg["leader"]
     scen = np.zeros(NS)
     scen[S_TA] = t_a
     scen[S_TB] = t_b
-    scen[S_LAMP] = _num("leader.amplitude", lead.get("amplitude"))
-    scen[S_LOM] = _num("leader.omega", lead.get("omega"))
-    scen[S_LPH] = _num("leader.phase", lead.get("phase", 0.0))
-    scen[S_LOFF] = _num("leader.offset", lead.get("offset", 0.0))
-    scen[S_TP] = _num("controller.T_p", ctl.get("T_p"), positive=True)
-    gpt = _num("controller.g_pt", ctl.get("g_pt"), positive=True)
+    scen[S_LAMP] = number("leader.amplitude", lead.get("amplitude"))
+    scen[S_LOM] = number("leader.omega", lead.get("omega"))
+    scen[S_LPH] = number("leader.phase", lead.get("phase", 0.0))
+    scen[S_LOFF] = number("leader.offset", lead.get("offset", 0.0))
+    scen[S_TP] = number("controller.T_p", ctl.get("T_p"), positive=True)
+    gpt = number("controller.g_pt", ctl.get("g_pt"), positive=True)
     if not gpt < 1:
         raise ConfigError("controller.g_pt", ctl.get("g_pt"), "must satisfy 0 < g_pt < 1")
     scen[S_PTG] = gpt
-    scen[S_KAPPA] = _num("controller.kappa", ctl.get("kappa"), positive=True)
-    scen[S_AF] = _num("controller.a_F", ctl.get("a_F"), positive=True)
+    scen[S_KAPPA] = number("controller.kappa", ctl.get("kappa"), positive=True)
+    scen[S_AF] = number("controller.a_F", ctl.get("a_F"), positive=True)
 
     flags = np.zeros(NF, dtype=np.int64)
     flags[F_CTRL] = name
-    flags[F_OBS] = _bool("controller.observer", ctl.get("observer"))
-    flags[F_AUX] = _bool("controller.aux", ctl.get("aux"))
-    flags[F_SHIFT] = _bool("controller.shift", ctl.get("shift"))
-    flags[F_AUXTOP] = _choice("controller.aux_top", ctl.get("aux_top"), AUX_TOP_READINGS)
-    flags[F_OBSBASE] = _choice("controller.observer_base", ctl.get("observer_base"), OBSERVER_BASES)
-    flags[F_THETA] = _choice("controller.theta_placement", ctl.get("theta_placement"), THETA_PLACEMENTS)
-    flags[F_ADAPT] = _choice("controller.adaptive_form", ctl.get("adaptive_form"), ADAPTIVE_FORMS)
-    flags[F_FFORM] = _choice("controller.F_form", ctl.get("F_form"), F_FORMS)
-    if name in (CONTROLLERS["stppc"], CONTROLLERS["awbs"]):  # eq. (5); ptftc's, lcppc's >= F_inf
+    flags[F_OBS] = boolean("controller.observer", ctl.get("observer"))
+    flags[F_AUX] = boolean("controller.aux", ctl.get("aux"))
+    flags[F_SHIFT] = boolean("controller.shift", ctl.get("shift"))
+    flags[F_AUXTOP] = choice("controller.aux_top", ctl.get("aux_top"), AUX_TOP_READINGS)
+    flags[F_OBSBASE] = choice("controller.observer_base", ctl.get("observer_base"), OBSERVER_BASES)
+    flags[F_THETA] = choice("controller.theta_placement", ctl.get("theta_placement"), THETA_PLACEMENTS)
+    flags[F_ADAPT] = choice("controller.adaptive_form", ctl.get("adaptive_form"), ADAPTIVE_FORMS)
+    flags[F_FFORM] = choice("controller.F_form", ctl.get("F_form"), F_FORMS)
+    if design.paper_bound:  # eq. (5); ptftc's and lcppc's bounds stay >= F_inf
         _check_bound_positive(ctl, ctl.get("F_form"), f0, finf, t_b)
-    if name == CONTROLLERS["lcppc"]:
-        _lcppc_arrays(ctl, N, order, f0, finf, gains, scen)
-    elif name == CONTROLLERS["awbs"]:
-        _awbs_arrays(ctl, scen, flags)
+    if design.build is not None:  # the design's own keys and columns
+        design.build(ctl, _Columns(gains, scen, flags, f0, finf))
     if t_end <= t_a:
         raise ConfigError("solver.t_end", sol.get("t_end"),
                           f"must exceed controller.T_a={t_a} (claims are judged after T_a)")

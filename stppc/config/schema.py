@@ -11,6 +11,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+from ..designs import REGISTRY
 from ..errors import ConfigError
 
 __all__ = [
@@ -98,52 +99,31 @@ class SaturationConfig:
     u_max: Any = 17.5
 
 
-@dataclass
-class ControllerConfig:
-    """Gains, bounds and switches of a controller design (``conf/controller``)."""
-    name: str = "stppc"
-    c: list = field(default_factory=lambda: [52.0, 58.0])
-    gamma: list = field(default_factory=lambda: [13.0, 17.0])
-    sigma: list = field(default_factory=lambda: [13.0, 24.0])
-    r: list = field(default_factory=lambda: [1.0, 1.0])
-    k_d: list = field(default_factory=lambda: [30.0, 50.0])
-    b_l: list = field(default_factory=lambda: [0.5, 0.5])
-    b_u: list = field(default_factory=lambda: [0.5, 0.5])
-    theta0: list = field(default_factory=lambda: [0.0, 0.0])
-    tau: float = 0.002
-    beta: float = 1.0
-    F_0: float = 5.0
-    F_inf: float = 0.05
-    T_a: float = 0.56
-    T_b: float = 3.0
-    a_F: float = 5.0
-    T_t: float = 5.0
-    F_form: str = "paper"
-    observer: bool = True
-    aux: bool = True
-    shift: bool = True
-    aux_top: str = "algebraic"
-    observer_base: str = "state"
-    theta_placement: str = "divided"
-    adaptive_form: str = "sigma_outside"
-    # baseline (ptftc) only
-    T_p: float = 3.0
-    g_pt: float = 0.5
-    kappa: float = 2.0
-    fault_rho: float = 1.0
-    fault_bias: float = 0.0
-    # lcppc only (stppc.designs.lcppc; conf/controller/lcppc.yaml, reports/reconstruction.md):
-    # gains k_j (n values), bounds of the levels j = 2..n (n - 1 values; level 1 is F_0, F_inf)
-    # and the decay rate l of every rho_j
-    k: list = field(default_factory=lambda: [1.3375, 29.25])
-    rho_0: list = field(default_factory=lambda: [100.0])
-    rho_inf: list = field(default_factory=lambda: [1.0])
-    rho_decay: float = 1.5317
-    # awbs only (stppc.designs.awbs; conf/controller/awbs.yaml): the auxiliary system of Chen, Ge and
-    # Ren (2011) and its form (published | linear)
-    c_lambda: float = 1.0
-    mu: float = 0.01
-    lambda_form: str = "published"
+def _controller_config() -> type:
+    """The ``controller`` schema: the fields of every design's schema
+    (:attr:`stppc.designs.base.Design.schema`), in registry order; a key two designs declare
+    is an error (a key means one thing)."""
+    fields, owner = [], {}
+    for design in REGISTRY:
+        if design.schema is None:
+            continue
+        hints = typing.get_type_hints(design.schema)
+        for f in dataclasses.fields(design.schema):
+            if f.name in owner:
+                raise TypeError(f"controller.{f.name} is declared by both {owner[f.name]} and "
+                                f"{design.name}")
+            owner[f.name] = design.name
+            fields.append((f.name, hints[f.name],
+                           field(default=f.default, default_factory=f.default_factory)))
+    doc = ("Gains, bounds and switches of a controller design (``conf/controller``): the "
+           "shared keys (:class:`stppc.designs.stppc.StppcConfig`) and each design's own ("
+           + ", ".join(f"{d.name}: :class:`{d.schema.__module__}.{d.schema.__qualname__}`"
+                       for d in REGISTRY[1:] if d.schema is not None) + ").")
+    return dataclasses.make_dataclass("ControllerConfig", fields,
+                                      namespace={"__doc__": doc, "__module__": __name__})
+
+
+ControllerConfig = _controller_config()
 
 
 @dataclass

@@ -23,9 +23,15 @@ reports/reconstruction.md ("Benchmark design awbs").
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from numba import njit
 
-__all__ = ["LAMBDA_FORMS", "compensator_rate"]
+from ..errors import ConfigError
+from . import keys
+from .base import Design
+
+__all__ = ["DESIGN", "LAMBDA_FORMS", "AwbsConfig", "build_arrays", "compensator_rate"]
 
 #: Forms of the auxiliary system (``controller.lambda_form``).
 LAMBDA_FORMS = {"published": 0, "linear": 1}
@@ -54,3 +60,47 @@ def compensator_rate(lam, z_n, du, c_lam, mu, form):
     if abs(lam) < mu:
         return 0.0
     return -c_lam * lam - (abs(z_n * du) + 0.5 * du * du) / (lam * lam) * lam + du
+
+
+@dataclass
+class AwbsConfig:
+    """awbs's keys of ``controller`` (defaults = conf/controller/awbs.yaml): the auxiliary
+    system of Chen, Ge and Ren (2011) and its form (published | linear)."""
+
+    c_lambda: float = 1.0
+    mu: float = 0.01
+    lambda_form: str = "published"
+
+
+def build_arrays(ctl: dict, ctx) -> None:
+    """Validate the awbs keys and set its kernel columns: ``c_lambda`` > 1/2 (Chen-Ge-Ren's
+    condition, which makes lambda lambda' < 0 outside the ball), ``mu`` > 0 and
+    ``lambda_form``; the bounds are fixed (``aux`` false)."""
+    keys.require_off(ctl, "awbs", ("aux",),
+                     "awbs keeps the bounds fixed (P_l = P_u = F) and compensates the "
+                     "saturation with the auxiliary state lambda of Chen-Ge-Ren instead of "
+                     "eq. (9)")
+    c_lam = keys.number("controller.c_lambda", ctl.get("c_lambda"), positive=True)
+    if not c_lam > 0.5:
+        raise ConfigError("controller.c_lambda", ctl.get("c_lambda"),
+                          "must be > 1/2 (Chen, Ge and Ren 2011: lambda lambda' <= "
+                          "-(c_lambda - 1/2) lambda^2 - |z_n Delta u|)")
+    ctx.scen("c_lambda", c_lam)
+    ctx.scen("mu", keys.number("controller.mu", ctl.get("mu"), positive=True))
+    ctx.flag("lambda_form", keys.choice("controller.lambda_form", ctl.get("lambda_form"),
+                                        LAMBDA_FORMS))
+
+
+#: The registry record (:mod:`stppc.designs`).
+DESIGN = Design(
+    name="awbs",
+    code=4,
+    summary="STPPC with fixed bounds and the anti-windup auxiliary system of Chen-Ge-Ren",
+    switches={"name": "awbs", "aux": False},
+    readings=(("lambda_form", "linear"),),
+    schema=AwbsConfig,
+    scen=("c_lambda", "mu"),
+    flags=("lambda_form",),
+    build=build_arrays,
+    paper_bound=True,
+)

@@ -10,10 +10,14 @@ predefined-time terms in every virtual and actual control, and an optional actua
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from numba import njit
 
-__all__ = ["actuator_fault", "predefined_time_term", "prescribed_time_bound", "sig"]
+from .base import Design
+
+__all__ = ["DESIGN", "BaselineConfig", "actuator_fault", "predefined_time_term",
+           "prescribed_time_bound", "sig"]
 
 
 @njit(cache=True)
@@ -50,3 +54,28 @@ def predefined_time_term(q, g, t_p):
 def actuator_fault(u, rho, u_bar):
     """Actuator fault model ``u_applied = rho sat(v) + u_bar`` (rho = 1, u_bar = 0: healthy)."""
     return rho * u + u_bar
+
+
+@dataclass
+class BaselineConfig:
+    """The stand-in's keys of ``controller`` (defaults = conf/controller/ptftc.yaml's values
+    where it sets them): settling time T_p and gain g_pt of the predefined-time terms, the
+    exponent kappa of the prescribed-time bound, the actuator fault u = rho v + u_bar. They are
+    columns of the shared backstepping block, so the problem builder checks them for every
+    design."""
+
+    T_p: float = 3.0
+    g_pt: float = 0.5
+    kappa: float = 2.0
+    fault_rho: float = 1.0
+    fault_bias: float = 0.0
+
+
+#: The registry record (:mod:`stppc.designs`): the compare stage's baseline run.
+DESIGN = Design(
+    name="ptftc",
+    code=1,
+    summary="stand-in for ref. [30]: practical prescribed-time fault-tolerant backstepping",
+    main_run="baseline",
+    schema=BaselineConfig,
+)

@@ -5,8 +5,8 @@ Every equation lives in its part module (performance, plant, leader, auxiliary, 
 controller, baseline, and the benchmark designs lcppc and awbs); :func:`closed_loop_rhs` only
 wires them together for all agents.
 
-Designs. The registry :data:`stppc.engine.layout.CONTROLLERS` maps ``controller.name`` to the value of
-``flags[F_CTRL]``, so one compiled kernel runs every design and a batch may mix them. In
+Designs. The registry :data:`stppc.designs.REGISTRY` (as :data:`stppc.engine.layout.CONTROLLERS`)
+maps ``controller.name`` to the value of ``flags[F_CTRL]``, so one compiled kernel runs every design and a batch may mix them. In
 :func:`_rhs` each agent's controls and controller-state rates are one ``if ctrl == ...`` block
 per design family: lcppc, and the STPPC backstepping shared by stppc, ptftc (+ predefined-time
 terms and actuator fault), awbs (fixed bounds, lambda of Chen-Ge-Ren in the slot of U_n) and
@@ -48,6 +48,7 @@ from numba import njit, prange
 
 from ..designs import awbs, baseline, lcppc
 from ..model import auxiliary, controller, leader, observer, performance, plant
+from . import layout
 from .layout import (
     A_BETA,
     A_F0,
@@ -58,56 +59,49 @@ from .layout import (
     A_UBAR,
     A_UMAX,
     A_UMIN,
-    C_AWBS,
-    C_LCPPC,
-    C_OPEN,
-    C_PTFTC,
-    C_STPPC,
+    BLOCK_INDEX,
+    CHANNEL,
+    CONTROLLERS,
     F_ADAPT,
     F_AUX,
     F_AUXTOP,
     F_CTRL,
     F_FFORM,
-    F_LAMFORM,
     F_OBS,
     F_OBSBASE,
     F_SHIFT,
     F_THETA,
+    FLAG,
     G_BL,
     G_BU,
     G_C,
     G_GAMMA,
-    G_K,
     G_KCUB,
     G_KD,
     G_KLIN,
     G_KSIN,
     G_R,
-    G_RHO0,
-    G_RHOINF,
     G_SIGMA,
     G_TH0,
     G_X0,
+    GAIN,
     NSC,
     S_AF,
-    S_CLAM,
     S_KAPPA,
     S_LAMP,
     S_LOFF,
     S_LOM,
     S_LPH,
-    S_MU,
     S_PTG,
-    S_RHOL,
     S_TA,
     S_TB,
     S_TP,
+    SCEN,
     ST_AGENT,
     ST_CODE,
     ST_NSAMP,
     ST_TIME,
-    n_channels,
-    n_states,
+    STATE_OFFSET,
 )
 
 __all__ = [
@@ -196,6 +190,34 @@ performance_bound = _inline(performance.performance_bound)
 shift_function = _inline(performance.shift_function)
 disturbance = _inline(plant.disturbance)
 nonlinearity = _inline(plant.nonlinearity)
+#: State and channel counts of system order n (:mod:`stppc.engine.layout`), compiled.
+n_states = njit(inline="always", **KERNEL_OPTIONS)(layout.n_states)
+n_channels = njit(inline="always", **KERNEL_OPTIONS)(layout.n_channels)
+
+# Offsets ``a n + b`` of the state blocks in an agent's row (layout.STATE_BLOCKS).
+W_A, W_B = STATE_OFFSET["w_f"]
+FO_A, FO_B = STATE_OFFSET["f"]
+TH_A, TH_B = STATE_OFFSET["theta"]
+L_A, L_B = STATE_OFFSET["L"]
+U_A, U_B = STATE_OFFSET["U"]
+LT_A, LT_B = STATE_OFFSET["L_top"]
+UT_A, UT_B = STATE_OFFSET["U_top"]
+# Output channels: the scalars, then block k of channels ``NSC + k n + j``.
+(CH_Y, CH_Y0, CH_ZETA, CH_ETA, CH_LOWER, CH_UPPER, CH_V, CH_U, CH_SAT, CH_F, CH_T, CH_S,
+ CH_MARGIN) = (CHANNEL[c] for c in ("y", "y_leader", "zeta", "eta", "lower", "upper", "v", "u",
+                                    "saturated", "F", "T", "s", "margin"))
+(B_X, B_DHAT, B_DTRUE, B_L, B_U, B_THETA, B_Q, B_ALPHA) = (
+    BLOCK_INDEX[b] for b in ("x", "d_hat", "d_true", "L", "U", "theta", "Q", "alpha"))
+
+# Design codes the kernel branches on (``flags[F_CTRL]``, positions in the design registry).
+C_STPPC, C_PTFTC, C_OPEN, C_LCPPC, C_AWBS = (
+    CONTROLLERS[k] for k in ("stppc", "ptftc", "open_loop", "lcppc", "awbs"))
+# lcppc's columns (stppc.designs.lcppc)
+G_K, G_RHO0, G_RHOINF = GAIN["k"], GAIN["rho_0"], GAIN["rho_inf"]
+S_RHOL = SCEN["rho_decay"]
+# awbs's columns (stppc.designs.awbs)
+S_CLAM, S_MU = SCEN["c_lambda"], SCEN["mu"]
+F_LAMFORM = FLAG["lambda_form"]
 
 # Layout of the time-only terms array ``tt`` (length NTT + n): T, T', y_0, F, F' (F, F' only
 # when shared by all agents), then d_j(t) for each order j whose disturbance is shared.
@@ -304,13 +326,13 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
     c_lam = scen[S_CLAM]
     mu = scen[S_MU]
     lam_form = flags[F_LAMFORM]
-    iw = n
-    i_f = 2 * n - 1
-    ith = 3 * n - 1
-    iL = 4 * n - 1
-    iU = 5 * n - 1
-    iLt = 6 * n - 1
-    iUt = 6 * n
+    iw = W_A * n + W_B
+    i_f = FO_A * n + FO_B
+    ith = TH_A * n + TH_B
+    iL = L_A * n + L_B
+    iU = U_A * n + U_B
+    iLt = LT_A * n + LT_B
+    iUt = UT_A * n + UT_B
     best = np.inf
     best_i = -1
     bad = -1
@@ -493,28 +515,28 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
                 df = 0.0
             dX[i, i_f + j] = df
             if want_obs:
-                out[ns, i, NSC + j] = xj
-                out[ns, i, NSC + n + j] = dhat[j]
-                out[ns, i, NSC + 2 * n + j] = d_true
-                out[ns, i, NSC + 3 * n + j] = Y[ys, i, iL + j]
-                out[ns, i, NSC + 4 * n + j] = Y[ys, i, iU + j]
-                out[ns, i, NSC + 5 * n + j] = Y[ys, i, ith + j]
-                out[ns, i, NSC + 6 * n + j] = Q[j]
-                out[ns, i, NSC + 7 * n + j] = alpha[j]
+                out[ns, i, NSC + B_X * n + j] = xj
+                out[ns, i, NSC + B_DHAT * n + j] = dhat[j]
+                out[ns, i, NSC + B_DTRUE * n + j] = d_true
+                out[ns, i, NSC + B_L * n + j] = Y[ys, i, iL + j]
+                out[ns, i, NSC + B_U * n + j] = Y[ys, i, iU + j]
+                out[ns, i, NSC + B_THETA * n + j] = Y[ys, i, ith + j]
+                out[ns, i, NSC + B_Q * n + j] = Q[j]
+                out[ns, i, NSC + B_ALPHA * n + j] = alpha[j]
         if want_obs:
-            out[ns, i, 0] = y_i
-            out[ns, i, 1] = y0
-            out[ns, i, 2] = zeta
-            out[ns, i, 3] = eta
-            out[ns, i, 4] = -p_l
-            out[ns, i, 5] = p_u
-            out[ns, i, 6] = v
-            out[ns, i, 7] = u
-            out[ns, i, 8] = 1.0 if (v > u_max or v < u_min) else 0.0
-            out[ns, i, 9] = F
-            out[ns, i, 10] = T
-            out[ns, i, 11] = s
-            out[ns, i, 12] = margin
+            out[ns, i, CH_Y] = y_i
+            out[ns, i, CH_Y0] = y0
+            out[ns, i, CH_ZETA] = zeta
+            out[ns, i, CH_ETA] = eta
+            out[ns, i, CH_LOWER] = -p_l
+            out[ns, i, CH_UPPER] = p_u
+            out[ns, i, CH_V] = v
+            out[ns, i, CH_U] = u
+            out[ns, i, CH_SAT] = 1.0 if (v > u_max or v < u_min) else 0.0
+            out[ns, i, CH_F] = F
+            out[ns, i, CH_T] = T
+            out[ns, i, CH_S] = s
+            out[ns, i, CH_MARGIN] = margin
         # RK4 stage update of this agent's row (see the docstring)
         if upd == 0:
             for r in range(S):
@@ -595,22 +617,21 @@ def initial_state(gains, agent, scen, flags, dist, indptr, indices, weights, pin
     for i in range(N):
         for j in range(n):
             X[i, j] = gains[i, j, G_X0]
-            X[i, 3 * n - 1 + j] = gains[i, j, G_TH0]
+            X[i, TH_A * n + TH_B + j] = gains[i, j, G_TH0]
     dX = np.zeros((N, S))
     obs = np.zeros((N, n_channels(n)))
     scratch = np.zeros((4, n))
-    NSCn = NSC
     for j in range(n):
         closed_loop_rhs(t0, X, dX, obs, True, gains, agent, scen, flags, dist,
                         indptr, indices, weights, pins, scratch)
         for i in range(N):
-            z = X[i, 0] if (j == 0 and flags[F_OBSBASE] == 0) else obs[i, NSCn + 6 * n + j]
-            X[i, 2 * n - 1 + j] = gains[i, j, G_KD] * z
+            z = X[i, 0] if (j == 0 and flags[F_OBSBASE] == 0) else obs[i, NSC + B_Q * n + j]
+            X[i, FO_A * n + FO_B + j] = gains[i, j, G_KD] * z
         if j < n - 1:
             closed_loop_rhs(t0, X, dX, obs, True, gains, agent, scen, flags, dist,
                             indptr, indices, weights, pins, scratch)
             for i in range(N):
-                X[i, n + j] = obs[i, NSCn + 7 * n + j]
+                X[i, W_A * n + W_B + j] = obs[i, NSC + B_ALPHA * n + j]
     return X
 
 

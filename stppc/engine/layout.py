@@ -1,14 +1,18 @@
 """Index layout of the compiled kernel's parameter, flag, state and output arrays.
 
-Kept in one place so the kernel, the builder and the readers agree. Module-level ints are
-compile-time constants for numba.
+Every index is derived from a list of names here, and the designs' own columns from the design
+registry (:mod:`stppc.designs`), so the kernel, the problem builder and the readers agree and
+no count is kept by hand. Plain Python (no numba): the module-level ints are compile-time
+constants of the kernel, and the readers (figures, report) may import it without loading the
+compiler.
 """
 
 from __future__ import annotations
 
-from numba import njit
+from ..designs import BENCHMARKED, REGISTRY
 
 __all__ = [
+    "AGENT_COLUMNS",
     "A_BETA",
     "A_F0",
     "A_FINF",
@@ -19,35 +23,32 @@ __all__ = [
     "A_UMAX",
     "A_UMIN",
     "BLOCKS",
+    "BLOCK_INDEX",
+    "CHANNEL",
     "CONTROLLERS",
-    "C_AWBS",
-    "C_LCPPC",
-    "C_OPEN",
-    "C_PTFTC",
-    "C_STPPC",
     "DESIGNS",
+    "FLAG",
+    "FLAG_COLUMNS",
     "F_ADAPT",
     "F_AUX",
     "F_AUXTOP",
     "F_CTRL",
     "F_FFORM",
-    "F_LAMFORM",
     "F_OBS",
     "F_OBSBASE",
     "F_SHIFT",
     "F_THETA",
+    "GAIN",
+    "GAIN_COLUMNS",
     "G_BL",
     "G_BU",
     "G_C",
     "G_GAMMA",
-    "G_K",
     "G_KCUB",
     "G_KD",
     "G_KLIN",
     "G_KSIN",
     "G_R",
-    "G_RHO0",
-    "G_RHOINF",
     "G_SIGMA",
     "G_TH0",
     "G_X0",
@@ -59,21 +60,22 @@ __all__ = [
     "NSC",
     "NST",
     "SCALAR_CHANNELS",
+    "SCEN",
+    "SCEN_COLUMNS",
+    "STATE_BLOCKS",
+    "STATE_OFFSET",
     "STATUS_NAMES",
     "ST_AGENT",
     "ST_CODE",
     "ST_NSAMP",
     "ST_TIME",
     "S_AF",
-    "S_CLAM",
     "S_KAPPA",
     "S_LAMP",
     "S_LOFF",
     "S_LOM",
     "S_LPH",
-    "S_MU",
     "S_PTG",
-    "S_RHOL",
     "S_TA",
     "S_TB",
     "S_TP",
@@ -83,60 +85,101 @@ __all__ = [
     "state_slices",
 ]
 
-# gains[b, i, j, :] per agent i and chain index j (G_K, G_RHO0, G_RHOINF: lcppc's k_j and
-# rho_j(0), rho_j,inf; the level-1 entries of G_RHO0, G_RHOINF are unused, level 1 uses F_0, F_inf)
-(G_C, G_GAMMA, G_SIGMA, G_R, G_KD, G_BL, G_BU, G_KSIN, G_KLIN, G_KCUB, G_X0, G_TH0, G_K, G_RHO0,
- G_RHOINF) = range(15)
-NG = 15
-# agent[b, i, :]
-A_TAU, A_BETA, A_F0, A_FINF, A_UMIN, A_UMAX, A_GU, A_RHO, A_UBAR = range(9)
-NA = 9
-# scen[b, :] (S_RHOL: lcppc's decay rate l; S_CLAM, S_MU: awbs's c_lambda and mu)
-S_TA, S_TB, S_LAMP, S_LOM, S_LPH, S_LOFF, S_TP, S_PTG, S_KAPPA, S_AF, S_RHOL, S_CLAM, S_MU = range(13)
-NS = 13
-# flags[b, :] (F_LAMFORM: awbs's form of the auxiliary system)
-F_CTRL, F_OBS, F_AUX, F_SHIFT, F_AUXTOP, F_OBSBASE, F_THETA, F_ADAPT, F_FFORM, F_LAMFORM = range(10)
-NF = 10
-# status[b, :]: code, time, agent, number of valid samples
-ST_CODE, ST_TIME, ST_AGENT, ST_NSAMP = range(4)
-NST = 4
+# ----------------------------------------------------------------------------- parameters
+#: Columns of ``gains[b, i, j, :]`` per agent i and chain index j, shared by every design
+#: (the plant's coefficients, the initial state, STPPC's gains), then each design's own.
+CORE_GAINS = ("c", "gamma", "sigma", "r", "k_d", "b_l", "b_u", "k_sin", "k_lin", "k_cub",
+              "x0", "theta0")
+GAIN_COLUMNS = CORE_GAINS + tuple(c for d in REGISTRY for c in d.gains)
+#: Columns of ``agent[b, i, :]`` (ptftc's actuator fault among them: the shared block applies
+#: it).
+AGENT_COLUMNS = ("tau", "beta", "F_0", "F_inf", "u_min", "u_max", "input_gain", "fault_rho",
+                 "fault_bias")
+#: Columns of ``scen[b, :]``: times, the leader, the shared bound and ptftc's terms (used by
+#: the shared block), then each design's own.
+CORE_SCEN = ("T_a", "T_b", "leader_amplitude", "leader_omega", "leader_phase",
+             "leader_offset", "T_p", "g_pt", "kappa", "a_F")
+SCEN_COLUMNS = CORE_SCEN + tuple(c for d in REGISTRY for c in d.scen)
+#: Columns of ``flags[b, :]`` (int64): the design's code, STPPC's switches and readings, then
+#: each design's own.
+CORE_FLAGS = ("design", "observer", "aux", "shift", "aux_top", "observer_base",
+              "theta_placement", "adaptive_form", "F_form")
+FLAG_COLUMNS = CORE_FLAGS + tuple(c for d in REGISTRY for c in d.flags)
+
+GAIN = {name: k for k, name in enumerate(GAIN_COLUMNS)}
+AGENT = {name: k for k, name in enumerate(AGENT_COLUMNS)}
+SCEN = {name: k for k, name in enumerate(SCEN_COLUMNS)}
+FLAG = {name: k for k, name in enumerate(FLAG_COLUMNS)}
+NG, NA, NS, NF = len(GAIN), len(AGENT), len(SCEN), len(FLAG)
+
+(G_C, G_GAMMA, G_SIGMA, G_R, G_KD, G_BL, G_BU, G_KSIN, G_KLIN, G_KCUB, G_X0,
+ G_TH0) = (GAIN[c] for c in CORE_GAINS)
+(A_TAU, A_BETA, A_F0, A_FINF, A_UMIN, A_UMAX, A_GU, A_RHO,
+ A_UBAR) = (AGENT[c] for c in AGENT_COLUMNS)
+(S_TA, S_TB, S_LAMP, S_LOM, S_LPH, S_LOFF, S_TP, S_PTG, S_KAPPA,
+ S_AF) = (SCEN[c] for c in CORE_SCEN)
+(F_CTRL, F_OBS, F_AUX, F_SHIFT, F_AUXTOP, F_OBSBASE, F_THETA, F_ADAPT,
+ F_FFORM) = (FLAG[c] for c in CORE_FLAGS)
+
+#: ``status[b, :]``: code, time, agent, number of valid samples.
+STATUS_COLUMNS = ("code", "time", "agent", "n_samples")
+ST_CODE, ST_TIME, ST_AGENT, ST_NSAMP = range(len(STATUS_COLUMNS))
+NST = len(STATUS_COLUMNS)
 STATUS_NAMES = {0: "ok", 1: "singular", 2: "diverged"}
 
-#: Registry of the designs (``controller.name`` -> the kernel's F_CTRL value). Every design runs
-#: in the same compiled kernel, so a batch may mix them; docs/EXTENDING.md says how to add one.
-CONTROLLERS = {"stppc": 0, "ptftc": 1, "open_loop": 2, "lcppc": 3, "awbs": 4}
-#: F_CTRL values of the designs the kernel branches on (compile-time constants).
-C_STPPC, C_PTFTC, C_OPEN, C_LCPPC, C_AWBS = (CONTROLLERS[k] for k in
-                                            ("stppc", "ptftc", "open_loop", "lcppc", "awbs"))
-#: Designs benchmarked against each other (``controller=<name>``; open_loop is a test fixture).
-DESIGNS = ("stppc", "ptftc", "lcppc", "awbs")
+#: Registry of the designs (``controller.name`` -> the kernel's ``flags[F_CTRL]`` value, its
+#: position in :data:`stppc.designs.REGISTRY`): one compiled kernel runs every design, so a
+#: batch may mix them.
+CONTROLLERS = {d.name: code for code, d in enumerate(REGISTRY)}
+#: Designs benchmarked against each other (``controller=<name>``; open_loop is a fixture).
+DESIGNS = BENCHMARKED
 
-# scalar output channels, then per-order blocks
-SCALAR_CHANNELS = ["y", "y_leader", "zeta", "eta", "lower", "upper", "v", "u", "saturated",
-                   "F", "T", "s", "margin"]
-NSC = len(SCALAR_CHANNELS)
-BLOCKS = ["x", "d_hat", "d_true", "L", "U", "theta", "Q", "alpha"]
-NBLK = 8
+# ----------------------------------------------------------------------------- state
+#: Per-agent state blocks of system order n and their sizes ``a n + b`` as (a, b): x (n),
+#: w_f (n - 1), f (n), theta (n), L (n), U (n), L_top (1), U_top (1).
+STATE_BLOCKS = (("x", (1, 0)), ("w_f", (1, -1)), ("f", (1, 0)), ("theta", (1, 0)),
+                ("L", (1, 0)), ("U", (1, 0)), ("L_top", (0, 1)), ("U_top", (0, 1)))
 
 
-@njit(cache=True)
+def _offsets() -> tuple[dict, tuple[int, int]]:
+    off, a, b = {}, 0, 0
+    for name, (sa, sb) in STATE_BLOCKS:
+        off[name] = (a, b)
+        a, b = a + sa, b + sb
+    return off, (a, b)
+
+
+#: Offset of each state block in an agent's row as (a, b): ``a n + b``.
+STATE_OFFSET, _STATE_SIZE = _offsets()
+_NS_A, _NS_B = _STATE_SIZE
+
+
 def n_states(n):
-    """State size per agent: x (n), w_f (n-1), f (n), theta (n), L (n), U (n), L_top, U_top."""
-    return 6 * n + 1
+    """State size per agent, ``6 n + 1`` (the blocks of :data:`STATE_BLOCKS`); compiled
+    into the kernel as well."""
+    return _NS_A * n + _NS_B
 
 
 def state_slices(n: int) -> dict:
-    """Per-agent state slots of system order ``n`` (6n + 1 states) by name."""
-    return {
-        "x": slice(0, n),
-        "w_f": slice(n, 2 * n - 1),
-        "f": slice(2 * n - 1, 3 * n - 1),
-        "theta": slice(3 * n - 1, 4 * n - 1),
-        "L": slice(4 * n - 1, 5 * n - 1),
-        "U": slice(5 * n - 1, 6 * n - 1),
-        "L_top": slice(6 * n - 1, 6 * n),
-        "U_top": slice(6 * n, 6 * n + 1),
-    }
+    """Per-agent state slots of system order ``n`` by name."""
+    out = {}
+    for name, (sa, sb) in STATE_BLOCKS:
+        a, b = STATE_OFFSET[name]
+        start = a * n + b
+        out[name] = slice(start, start + sa * n + sb)
+    return out
+
+
+# ----------------------------------------------------------------------------- outputs
+#: Scalar output channels, then per-order blocks (``<block>_<j>``, j = 1..n).
+SCALAR_CHANNELS = ["y", "y_leader", "zeta", "eta", "lower", "upper", "v", "u", "saturated",
+                   "F", "T", "s", "margin"]
+NSC = len(SCALAR_CHANNELS)
+CHANNEL = {name: k for k, name in enumerate(SCALAR_CHANNELS)}
+BLOCKS = ["x", "d_hat", "d_true", "L", "U", "theta", "Q", "alpha"]
+NBLK = len(BLOCKS)
+#: Block ``name`` starts at channel ``NSC + BLOCK_INDEX[name] * n``.
+BLOCK_INDEX = {name: k for k, name in enumerate(BLOCKS)}
 
 
 def channel_names(n: int) -> list[str]:
@@ -147,7 +190,6 @@ def channel_names(n: int) -> list[str]:
     return names
 
 
-@njit(cache=True)
 def n_channels(n):
-    """Output channels per agent of system order ``n``."""
+    """Output channels per agent of system order ``n``; compiled into the kernel as well."""
     return NSC + NBLK * n

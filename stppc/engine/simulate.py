@@ -32,6 +32,8 @@ from .layout import (
 
 __all__ = [
     "CHUNK_SECONDS",
+    "IVP_METHODS",
+    "SOLVERS",
     "STOP_CHUNK_SECONDS",
     "Precompile",
     "Result",
@@ -39,6 +41,7 @@ __all__ = [
     "precompile_orders",
     "run_rk4",
     "run_solve_ivp",
+    "solve",
     "trajectories_table",
 ]
 
@@ -194,6 +197,46 @@ def run_solve_ivp(problem: Problem, method="LSODA", rtol=1e-8, atol=1e-10, max_s
         status = "diverged"
         ev_t = float(sol.t[-1]) if sol.t.size else 0.0
     return Result(sol.t, obs, status, ev_t, ev_a, n)
+
+
+def _solve_rk4(problem: Problem, solver: dict, parallel: bool) -> list[Result]:
+    return run_rk4(problem, parallel=parallel)
+
+
+def _solve_ivp(problem: Problem, solver: dict, parallel: bool) -> list[Result]:
+    return [run_solve_ivp(problem, method=solver["method"], rtol=solver["rtol"],
+                          atol=solver["atol"], max_step=solver.get("max_step") or np.inf, b=b)
+            for b in range(problem.batch)]
+
+
+#: ``solver.name`` -> ``f(problem, solver, parallel)``, the integrator of every member of a
+#: batch: the compiled fixed-step RK4 kernel (one call for the batch) or
+#: ``scipy.integrate.solve_ivp`` through the same right-hand side (one call per member,
+#: ``solver.method``, ``rtol``, ``atol``, ``max_step``). A new one is a function and a line.
+SOLVERS = {"rk4": _solve_rk4, "solve_ivp": _solve_ivp}
+#: ``solver.method`` of ``solve_ivp``.
+IVP_METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
+
+
+def solve(problem: Problem, solver: dict, parallel: bool = True) -> list[Result]:
+    """Integrate every member of ``problem`` with the integrator ``solver["name"]``.
+
+    Parameters
+    ----------
+    problem : Problem
+        The batch (:func:`stppc.config.scenario.stack` of single-run problems).
+    solver : dict
+        The ``solver`` config node (or a dict with its keys; ``solve_ivp`` reads ``method``,
+        ``rtol``, ``atol`` and ``max_step``, None for no limit).
+    parallel : bool
+        RK4: members in parallel (numba prange) or on one thread.
+
+    Returns
+    -------
+    list of Result
+        One per member, in batch order.
+    """
+    return SOLVERS[solver["name"]](problem, solver, parallel)
 
 
 def trajectories_table(result: Result, run: str | None = None) -> pd.DataFrame:
