@@ -1,5 +1,7 @@
 """Errors raised on bad input: each names the config key and the offending value."""
 
+from contextlib import contextmanager
+
 __all__ = ["ConfigError", "as_typed"]
 
 
@@ -21,8 +23,6 @@ def as_typed(alias: str, typed: str):
     ``alias`` (the node a stage builds a run from, e.g. ``controller`` for the baseline's run)
     names the key the user typed under ``typed`` (``baseline.T_p``, not ``controller.T_p``),
     also where its reason names a sibling key."""
-    from contextlib import contextmanager
-
     @contextmanager
     def block():
         try:

@@ -226,6 +226,7 @@ def check_closed(cfg, schema=None) -> None:
     ConfigError
         Naming the first unknown key (``controller.gama``) and its value.
     """
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf import DictConfig, OmegaConf
 
     data = cfg
@@ -242,11 +243,13 @@ def _untyped_schema(cfg, data: dict):
     """The :data:`UNTYPED_STAGE_SCHEMAS` entry of a plain root: by its Hydra config name (the
     ``hydra`` node, or in a task, where Hydra has removed it, the job's), used only if the
     config has every field of that schema (so a name left from another job never applies)."""
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf import OmegaConf
 
     name = OmegaConf.select(cfg, "hydra.job.config_name", default=None)
     if name is None:
         try:
+            # deferred: Hydra only inside a running Hydra app
             from hydra.core.hydra_config import HydraConfig
 
             name = HydraConfig.get().job.config_name

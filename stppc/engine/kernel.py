@@ -43,6 +43,7 @@ import functools
 import math
 from pathlib import Path
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -815,8 +816,6 @@ def order_cache_dir(n: int):
     One directory per order gives each order its own index, so that cannot happen; processes
     compiling the same order store the same version under the same name. Without a cache
     directory (numba's default, beside the sources) nothing changes."""
-    import numba
-
     base = numba.config.CACHE_DIR
     if base:
         numba.config.CACHE_DIR = str(Path(base) / f"order{int(n)}")

@@ -3,10 +3,16 @@ kernel or with the ``solve_ivp`` reference path, and tidy the result into a tabl
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 import pandas as pd
 from numba import get_num_threads
@@ -15,9 +21,6 @@ from scipy.integrate import solve_ivp
 from . import preflight
 from . import progress as progress_bars
 from .kernel import initial_state, observe_flat, rhs_flat, rk4_chunk_kernels
-
-if TYPE_CHECKING:  # annotations only: the config layer sits above the engine
-    from ..config.scenario import Problem
 from .layout import (
     NST,
     ST_AGENT,
@@ -29,6 +32,9 @@ from .layout import (
     n_channels,
     n_states,
 )
+
+if TYPE_CHECKING:  # annotations only: the config layer sits above the engine
+    from ..config.scenario import Problem
 
 __all__ = [
     "CHUNK_SECONDS",
@@ -261,8 +267,6 @@ class Precompile:
         self.procs = procs
 
     def wait(self, timeout: float = 900.0) -> None:
-        import subprocess
-
         for p in self.procs:
             try:
                 p.wait(timeout=timeout)
@@ -274,10 +278,6 @@ class Precompile:
 def order_kernels_cached(n: int) -> bool:
     """Whether the parallel RK4 kernel of order ``n`` is in numba's cache directory (by its
     index file, :func:`stppc.engine.kernel.order_cache_dir`)."""
-    from pathlib import Path
-
-    import numba
-
     base = numba.config.CACHE_DIR
     return bool(base) and any(Path(base, f"order{int(n)}").glob("*/*rk4_chunk-*.nbi"))
 
@@ -289,12 +289,6 @@ def precompile_orders(cfgs: list, skip: tuple = ()) -> Precompile:
     and n = 3 kernels compiles both at once instead of one after the other; each order has its
     own cache index (:func:`stppc.engine.kernel.order_cache_dir`), so the workers cannot overwrite
     each other's entries."""
-    import json
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
     first = {}
     for c in cfgs:
         first.setdefault(int(c["plant"].get("order", 2)), c)

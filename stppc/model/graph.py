@@ -190,6 +190,7 @@ def validate(graph: Graph, key="topology") -> None:
         )
     h = (graph.laplacian() + sp.diags(graph.pins)).tocsc()
     try:
+        # deferred: scipy's submodule takes ~0.8 s to load; only this function needs it
         from scipy.sparse.linalg import splu
 
         lu = splu(h)

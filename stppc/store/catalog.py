@@ -31,6 +31,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..engine import progress
+from . import commit as store
 from . import io, tracking
 
 __all__ = [
@@ -96,8 +97,6 @@ def record_files(roots) -> list[tuple[Path, Path]]:
     """``(run_dir, record)`` of every run below ``roots``: its ``run.json``, or, for a run
     directory that was never committed because every attempt failed, the latest failed
     attempt's record in its sidecar (:func:`stppc.store.commit.attempts`)."""
-    from . import commit as store
-
     out = [(d, d / tracking.RECORD_NAME) for d in record_dirs(roots)]
     for root in [roots] if isinstance(roots, (str, Path)) else roots:
         root = Path(root)
@@ -232,8 +231,6 @@ def damage_of(run_dir: Path, record_path: Path, rec: dict) -> str | None:
     run through the store's verified-read path (:func:`stppc.store.commit.run_state`: seal, every
     file's sha256, no unlisted file, each child); a failed attempt's record (no files) by its
     seal."""
-    from . import commit as store
-
     if legacy(rec):  # nothing to check it against: read as recorded (see :func:`legacy`)
         return None
     if record_path == run_dir / tracking.RECORD_NAME:

@@ -21,6 +21,8 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from .osutil import fault_point, process_alive
 
 __all__ = [
@@ -100,6 +102,7 @@ def write_parquet(df: pd.DataFrame, path, metadata: dict | None = None) -> Path:
     ``metadata`` is stored as JSON in the schema's key-value metadata under ``stppc``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # deferred: pyarrow takes ~0.6 s to load and not every caller reads parquet
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -124,12 +127,14 @@ def write_parquet(df: pd.DataFrame, path, metadata: dict | None = None) -> Path:
 def _read_errors() -> tuple:
     """What pyarrow raises on a damaged file: a bad footer, page header or checksum, short
     reads."""
+    # deferred: pyarrow takes ~0.6 s to load and not every caller reads parquet
     import pyarrow as pa
 
     return (pa.ArrowException, OSError, ValueError, KeyError)
 
 
 def _read_table(path: Path) -> pa.Table:
+    # deferred: pyarrow takes ~0.6 s to load and not every caller reads parquet
     import pyarrow.parquet as pq
 
     try:
@@ -157,6 +162,7 @@ def verify_parquet(path) -> None:
 
 def parquet_metadata(path) -> dict:
     """The key-value metadata of a parquet file (raises CorruptFileError)."""
+    # deferred: pyarrow takes ~0.6 s to load and not every caller reads parquet
     import pyarrow.parquet as pq
 
     path = Path(path)
@@ -200,8 +206,6 @@ def read_json(path) -> dict:
 
 
 def _json_default(o):
-    import numpy as np
-
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):

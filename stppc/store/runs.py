@@ -50,8 +50,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+import yaml
 
 from . import catalog, io, tracking
+from . import commit as store
 
 __all__ = [
     "COMMON",
@@ -263,6 +265,7 @@ class Key:
 def key_of(df: pd.DataFrame, name: str) -> Key:
     """Resolve a user key (module doc): a column, an alias (``job.num``), ``cfg.<key>``,
     ``metric.<key>``, ``override.<key>``, or a config group."""
+    # deferred: config.loader loads numba and OmegaConf; only config keys need them
     from ..config.loader import CONF_DIR
 
     name = name.strip()
@@ -288,6 +291,7 @@ def group_choice(df: pd.DataFrame, group: str) -> pd.Series:
     """The option of config group ``group`` of each row: the override the run was launched
     with, else the one option whose values (:func:`stppc.config.loader.group_options`) the run's
     config holds (None if none or several do)."""
+    # deferred: config.loader loads numba and OmegaConf; only config keys need them
     from ..config.loader import group_options
 
     col = f"override.{group}"
@@ -376,8 +380,6 @@ def sweep_overrides(sweep_dir) -> list[str]:
     if not path.is_file():
         return []
     try:
-        import yaml
-
         task = ((yaml.safe_load(path.read_text()) or {}).get("hydra") or {}).get(
             "overrides", {}).get("task") or []
     except (OSError, ValueError, AttributeError, ImportError):
@@ -425,6 +427,7 @@ def swept_keys(df: pd.DataFrame, present_only: bool = False) -> list[str]:
 def varying_config(df: pd.DataFrame, limit: int = 6, covered=()) -> list[str]:
     """Config columns whose value differs between the rows that have the key, but those
     ``covered`` (keys an override or group choice already shows)."""
+    # deferred: config.loader loads numba and OmegaConf; only config keys need them
     from ..config.loader import CONF_DIR, group_options
 
     skip = {f"cfg.{k}" for k in covered}
@@ -526,8 +529,6 @@ def cmd_list(args, df: pd.DataFrame) -> int:
 
 def cmd_show(args, df: pd.DataFrame) -> int:
     """``runs show``: one run's record, verified; the exit status."""
-    from . import commit as store
-
     r = resolve(df, args.run)
     if _damaged(r):
         raise RunUnverified(r["error"])

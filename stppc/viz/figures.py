@@ -97,6 +97,7 @@ CAPTIONS = {
 @contextmanager
 def style():
     """Context in which the shared stppc style is active (rcParams restored afterwards)."""
+    # deferred: matplotlib takes ~2 s to load; the module's constants do not need it
     import matplotlib.style as mstyle
 
     with mstyle.context(str(STYLE)):
@@ -104,6 +105,7 @@ def style():
 
 
 def _figure(nrows=1, ncols=1, size=None, **kw):
+    # deferred: matplotlib takes ~2 s to load; the module's constants do not need it
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size) if size else Figure()
@@ -211,6 +213,7 @@ def fig1_topology(adjacency, pins, title="Communication topology"):
     pins : array-like, shape (N,)
         ``b_i > 0``: follower i receives the leader (arrow 0 -> i labelled b_i).
     """
+    # deferred: networkx takes ~0.7 s to load; only the topology figure needs it
     import networkx as nx
     import scipy.sparse as sp
 
