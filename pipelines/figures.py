@@ -7,8 +7,9 @@ and writes each as PNG (``dpi`` from 150 to 1200, :data:`MAX_DPI`; each figure a
 ``reports/build/figures``), plus extras (claim ledger, ablation metrics, the benchmark of
 saturation-handling designs: ``extra_designs_tracking`` from the compare stage's
 ``designs.parquet`` and ``design_trajectories.parquet``, ``extra_designs_rms`` from the
-robustness stage's ``robustness_design_points.parquet``, of ``robustness_full/`` when that run
-exists, else of ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
+robustness stage's ``robustness_design_points.parquet``, of the run
+:func:`stppc.store.commit.robustness_run` picks: ``robustness_full/`` when anything is there,
+else ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
 ``out_dir/run.json``. Every input is read through the store's verified-read path
 (:func:`stppc.store.commit.read_table`): an input run that is there but does not verify stops the
 stage with one line naming the file and why (exit 1), and nothing is drawn.
@@ -172,6 +173,9 @@ def input_paths(results) -> dict:
 RUN_OF = {"simulate": "simulate", "compare": "compare", "metrics": "compare",
           "claims": "compare", "ablate": "ablate", "designs": "compare",
           "robustness_designs": "robustness", "robustness_full_designs": "robustness_full"}
+#: The input group of ``robustness_design_points.parquet`` of each robustness run.
+DESIGN_POINTS_OF = {"robustness": "robustness_designs",
+                    "robustness_full": "robustness_full_designs"}
 #: Order of the benchmark designs in the designs figures (``stppc.engine.layout.DESIGNS``; not
 #: imported here, it would load numba); labels not listed follow in table order.
 DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
@@ -377,12 +381,14 @@ def draw(results) -> tuple[dict, dict]:
                 tracks, sing, units=_units(cfg_), t_end=t_end)
         else:
             missing["extra_designs_tracking"] = "no design run has trajectory rows"
-    if have["robustness_full_designs"] or have["robustness_designs"]:
-        sub = "robustness_full" if have["robustness_full_designs"] else "robustness"
-        pts = table(sub, "robustness_design_points.parquet")
+    rb = store.robustness_run(r)  # the run the report shows; its damage stopped us above
+    if rb is not None and have[DESIGN_POINTS_OF[rb.name]]:
+        pts = table(rb.name, "robustness_design_points.parquet")
         figs["extra_designs_rms"] = figures.fig_designs_rms(
             pts, order=design_order(pts["controller"]))
         missing.pop("extra_designs_rms", None)
+    elif rb is not None:
+        missing["extra_designs_rms"] = bad[DESIGN_POINTS_OF[rb.name]]
     if have["claims"]:
         figs["extra_claims"] = figures.fig_claims(table("compare", "claims.parquet"))
     if have["ablate"]:

@@ -10,6 +10,7 @@ import json
 from contextlib import contextmanager
 from pathlib import Path
 
+from stppc.store.commit import robustness_run
 from stppc.store.tracking import semantic_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -151,9 +152,11 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     """What every stage of a result set was run with, against the defaults.
 
     Reads the run records under ``results`` (simulate, compare, ablate, and robustness: the
-    full design in ``robustness_full/`` when present, as the report shows it, else the
-    reduced one of ``make reproduce``) and ``figures/run.json``, and compares each stage's
-    resolved config with :func:`reference_config`. Reads files only and composes configs.
+    run :func:`stppc.store.commit.robustness_run` picks, as the report shows it: the full
+    design in ``robustness_full/`` when anything is there, else the reduced one of ``make
+    reproduce``) and ``figures/run.json``, and compares each stage's resolved config with
+    :func:`reference_config`. Reads files only and composes configs; a robustness run that
+    does not verify raises :class:`stppc.store.commit.RunDamaged`.
 
     Returns
     -------
@@ -169,12 +172,10 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     with hydra_session():
         for stage in ("simulate", "compare", "ablate"):
             rows.append(_run_row(stage, r / stage, read_record(r / stage / "run.json")))
-        full = r / "robustness_full"
-        if (full / "robustness.parquet").is_file():
-            rows.append(_run_row("robustness", full, read_record(full / "run.json"), ()))
-        else:
-            rows.append(_run_row("robustness", r / "robustness",
-                                 read_record(r / "robustness" / "run.json")))
+        rb = robustness_run(r) or r / "robustness"
+        full = rb.name == "robustness_full"  # make robustness: no reduced-design defaults
+        rows.append(_run_row("robustness", rb, read_record(rb / "run.json"),
+                             () if full else None))
         rows.append(_figures_row(fig, read_record(fig / "run.json")))
         rows.append(_report_row(report_cfg))
     scenario = [x for x in rows if x["stage"] in SIM_STAGES]

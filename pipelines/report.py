@@ -49,6 +49,7 @@ from pipelines.figures import (
 )
 from stppc.errors import ConfigError
 from stppc.store import io, tracking
+from stppc.store.commit import ROBUSTNESS_RUNS
 
 CODE = ("pipelines/report.py",)
 TITLE = "stppc reproduction report"
@@ -97,7 +98,7 @@ def inputs(cfg: dict) -> dict:
     found = {f"results/{rel}": r / rel for rel in TABLES}
     found.update({f"figures/{p.name}": p for p in sorted(fig.glob("*.png"))})
     found["figures/run.json"] = fig / tracking.RECORD_NAME
-    for sub in ("robustness", "robustness_full"):
+    for sub in ROBUSTNESS_RUNS:  # either may be the one the notebook shows
         found.update({f"{sub}/{p.name}": p for p in sorted((r / sub).glob("*.parquet"))})
         found[f"{sub}/run.json"] = r / sub / tracking.RECORD_NAME
     found["reconstruction"] = Path(cfg["reconstruction"])

@@ -517,18 +517,12 @@ else:
 # `make reproduce` runs a reduced design (64 points); `make robustness` the full one (512).
 
 # %%
-def robustness_dir(table):
-    """make robustness's full design (robustness_full/) when that run holds ``table`` or does
-    not verify (a damaged run is said so, not passed over for the reduced one), else make
-    reproduce's robustness/ (the choice the figures stage makes too)."""
-    full = R / "robustness_full"
-    rec = run_record(full)
-    if full in BROKEN or (rec is not None and table in (rec.get("files") or {})):
-        return full
-    return R / "robustness"
-
-
-RB = robustness_dir("robustness.parquet")
+try:  # make robustness's full design when it is there, else make reproduce's (as the figures)
+    RB = store.robustness_run(R) or R / "robustness"
+except store.RunDamaged as exc:  # its sections say so in red, never show the other run instead
+    RB = exc.run_dir
+    _STATES[RB] = ("damaged", None, str(exc))  # also a run of another stage: none of its tables
+    BROKEN[RB] = str(exc)
 rob = load("robustness.parquet", RB)
 if rob is None:
     display(HTML(unavailable(RB, f"{RB}/robustness.parquet (run make robustness or make "
@@ -595,8 +589,7 @@ else:
 
 # %%
 designs = load("compare/designs.parquet")
-RBD = robustness_dir("robustness_design_points.parquet")  # as the figures stage chooses
-rdesigns = load("robustness_designs.parquet", RBD)
+rdesigns = load("robustness_designs.parquet", RB)
 #: Columns of the leaderboard from designs.parquet: (metric, header).
 PAPER_COLS = (("completed", "completes"), ("singularity_time", "singular at"),
               ("inside_bounds_after_T_a", "inside own bounds after T_a"),
@@ -666,7 +659,7 @@ def leaderboard_html():
             + [f'<th colspan="{len(PAPER_COLS)}">paper scenario (designs.parquet)</th>']
             * (designs is not None)
             + [(f'<th colspan="{len(ROB_COLS)}">across the robustness design '
-                f'({html.escape(RBD.name)}/robustness_designs.parquet)</th>')]
+                f'({html.escape(RB.name)}/robustness_designs.parquet)</th>')]
             * (rdesigns is not None))
     sub = ([f"<th>{html.escape(h + unit_of(m))}</th>" for m, h in PAPER_COLS]
            * (designs is not None)
@@ -727,7 +720,7 @@ def robustness_text():
     c = rdesigns[rdesigns["outcome"] == "completes"]
     labels = list(c["controller"])
     conf, method = c["confidence"].iloc[0], c["ci_method"].iloc[0]
-    out = [f"Fraction of the {int(c['n'].max())} Sobol points of `{RBD.name}/` where each "
+    out = [f"Fraction of the {int(c['n'].max())} Sobol points of `{RB.name}/` where each "
            f"design completes the run ({conf:.0%} {method} interval): "
            + and_list(f"`{r.controller}` {r.fraction:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}]"
                       for r in c.itertuples()) + "."]
@@ -764,7 +757,7 @@ def designs_figure(name, caption, stage):
             f"{html.escape(caption)}{diff_box(stage, 'This figure')}</figcaption></figure>")
 
 
-for run in (R / "compare", RBD):
+for run in (R / "compare", RB):
     if run in BROKEN:
         display(HTML(damaged_box(BROKEN[run])))
 if designs is None and rdesigns is None:
@@ -777,7 +770,7 @@ else:
         display(HTML(missing_box("compare/designs.parquet (compare stage not run, or with "
                                  "designs=false)")))
     if rdesigns is None:
-        display(HTML(missing_box(f"{RBD.name}/robustness_designs.parquet (robustness stage "
+        display(HTML(missing_box(f"{RB.name}/robustness_designs.parquet (robustness stage "
                                  "not run)")))
     display(HTML(leaderboard_html()))
     lines = []
@@ -795,7 +788,7 @@ display(HTML(designs_figure(
 display(HTML(designs_figure(
     "extra_designs_rms",
     f"RMS tracking error after T_b (worst follower) of each design over the Sobol points where "
-    f"it completed, n of N points in the label ({RBD.name}/robustness_design_points.parquet).",
+    f"it completed, n of N points in the label ({RB.name}/robustness_design_points.parquet).",
     "robustness")))
 
 # %% [markdown]

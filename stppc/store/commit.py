@@ -81,6 +81,7 @@ __all__ = [
     "OLD_PREFIX",
     "PATH_MAX",
     "RECORD_NAME",
+    "ROBUSTNESS_RUNS",
     "SIDECAR_SUFFIX",
     "STAGING_PREFIX",
     "SWEEP_LOCK_NAME",
@@ -108,6 +109,7 @@ __all__ = [
     "record_attempt",
     "record_stage",
     "recover",
+    "robustness_run",
     "run_state",
     "seal_of",
     "sealed",
@@ -122,6 +124,9 @@ __all__ = [
 ]
 
 RECORD_NAME = "run.json"
+#: The robustness stage's runs in a result set, the preferred first: the full design of
+#: ``make robustness`` (``robustness_full/``), then the reduced one of ``make reproduce``.
+ROBUSTNESS_RUNS = ("robustness_full", "robustness")
 SIDECAR_SUFFIX = ".stppc"
 LOCK_NAME = "lock"
 SWEEP_LOCK_NAME = "sweep.lock"
@@ -154,7 +159,15 @@ class RunBusy(RuntimeError):
 
 
 class RunDamaged(RuntimeError):
-    """A run that does not verify where one is required (the message names the file)."""
+    """A run that does not verify where one is required (the message names the file;
+    ``run_dir``, when the raiser knows it, is the run's directory)."""
+
+    def __init__(self, message: str = "", run_dir=None):
+        super().__init__(message)
+        self.run_dir = None if run_dir is None else Path(run_dir)
+
+    def __reduce__(self):  # pickled whole: an error raised in a worker keeps its run
+        return type(self), (str(self), self.run_dir)
 
 
 # --------------------------------------------------------------------------- fault points
@@ -903,6 +916,50 @@ def verified_run(run_dir, record_name: str = RECORD_NAME) -> dict:
     if state != "ok":
         raise RunDamaged(why)
     return rec
+
+
+def robustness_run(results) -> Path | None:
+    """The robustness run of the result set ``results`` that its readers show (the figures,
+    the report and its provenance table all show this one run).
+
+    The rule: the first of :data:`ROBUSTNESS_RUNS` under ``results`` that is not absent
+    (:func:`run_state`: a record, or any file the store did not write), so the full design
+    in ``robustness_full/`` whenever anything is there, else the reduced one in
+    ``robustness/``. The choice is by presence only, never by which tables a run holds or
+    whether it verifies: a damaged full run raises, it is never passed over for the reduced
+    one, and a table the chosen run lacks is missing, not taken from the other run.
+
+    Parameters
+    ----------
+    results : path
+        The result set's directory (``results/paper``).
+
+    Returns
+    -------
+    Path or None
+        ``results/robustness_full`` or ``results/robustness``; None when neither holds
+        anything (no robustness stage was run). A run of an older version without seal or
+        manifest (state ``"legacy"``) is returned: the caller decides whether it may show
+        it (:func:`read_table` refuses it).
+
+    Raises
+    ------
+    RunDamaged
+        When the chosen run does not verify (:func:`verify`) or is a run of another stage:
+        the message names the file and why, ``run_dir`` is the chosen run.
+    """
+    for name in ROBUSTNESS_RUNS:
+        run_dir = Path(results) / name
+        state, rec, why = run_state(run_dir)
+        if state == "absent":
+            continue
+        if state == "damaged":
+            raise RunDamaged(why, run_dir)
+        if state == "ok" and rec.get("stage") not in (None, "robustness"):
+            raise RunDamaged(f"{run_dir / RECORD_NAME}: a run of the {rec.get('stage')} "
+                             "stage, not of robustness", run_dir)
+        return run_dir
+    return None
 
 
 def read_table(run_dir, name: str, record: dict | None = None):
