@@ -14,8 +14,8 @@ manifest and copied into the record (``report.json``, key ``scenario``).
 Keyed like the figures stage (:func:`pipelines.figures.stage_key`): the sha256 of every input
 (tables, figure PNGs, the figures' run record, the reconstruction notes, the benchmark and
 robustness tables when present, the tolerance gate's golden files), of the scenario table,
-and of the notebook and this module. An unchanged key with an intact HTML file reuses the
-report and writes nothing.
+and of the notebook and the code in :data:`CODE`. An unchanged key with an intact HTML file
+reuses the report and writes nothing.
 
 Every input goes through the store's verified-read path (:func:`input_damage`): a run under
 ``results`` or the figures run that does not verify, or figures drawn from other tables than
@@ -51,7 +51,9 @@ from stppc.errors import ConfigError
 from stppc.store import io, tracking
 from stppc.store.commit import ROBUSTNESS_RUNS
 
-CODE = ("pipelines/report.py",)
+#: Code the report's HTML depends on besides the notebook: this module and the figure the
+#: notebook draws itself (outside the code fingerprint, so no input run changes with it).
+CODE = ("pipelines/report.py", "stppc/viz/robustness.py")
 TITLE = "stppc reproduction report"
 #: nbconvert's lab template without its CDN scripts (require.js, MathJax, mermaid): the
 #: report needs no JavaScript, so the HTML file is complete offline.

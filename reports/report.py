@@ -551,8 +551,9 @@ else:
 
     sens = load("sensitivity.parquet", RB)
     if sens is not None:
-        from stppc.analysis.robustness import deciders, sensitivity_figure
+        from stppc.analysis.robustness import deciders
         from stppc.viz.figures import render
+        from stppc.viz.robustness import sensitivity_figure
 
         display(Markdown("### Sensitivity: which unspecified parameter decides each claim"))
         dec = deciders(sens)
@@ -560,7 +561,7 @@ else:
         fig = sensitivity_figure(sens)
         display(HTML(f'<figure class="robustness-figure">{img_tag(render(fig, "png", 150), "sensitivity")}'
                      "<figcaption>First-order index of each claim's outcome and Spearman's rho "
-                     "of its measured value, by parameter (stppc.analysis.robustness.sensitivity_figure)"
+                     "of its measured value, by parameter (stppc.viz.robustness.sensitivity_figure)"
                      "</figcaption></figure>"))
 
     cal = load("calibration.parquet", RB)

@@ -222,7 +222,9 @@ def test_sensitivity_finds_the_deciding_parameter_and_the_pair(params):
 
 def test_sensitivity_figure_has_two_panels_per_controller(params):
     samples, _ = _synthetic_samples(params, n=64)
-    fig = rob.sensitivity_figure(rob.sensitivity(samples, params))
+    from stppc.viz.robustness import sensitivity_figure
+
+    fig = sensitivity_figure(rob.sensitivity(samples, params))
     panels = [ax for ax in fig.axes if ax.get_title()]
     assert len(panels) == 4
     assert "claim 3" in " ".join(t.get_text() for t in panels[0].get_yticklabels())

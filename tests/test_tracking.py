@@ -3,6 +3,7 @@
 import copy
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -159,5 +160,47 @@ def test_fingerprint_covers_computing_code_only():
     for computing in ("stppc/engine/kernel.py", "stppc/model/controller.py", "stppc/analysis/metrics.py",
                       "stppc/analysis/claims.py", "pipelines/simulate.py"):
         assert computing in files
-    for presenting in tracking.PRESENTATION_ONLY:
+    for presenting in ("stppc/viz/figures.py", "stppc/viz/robustness.py",
+                       "stppc/viz/__init__.py", *tracking.PRESENTATION_FILES):
         assert presenting not in files
+    root = Path(tracking.__file__).resolve().parents[2]
+    for named in tracking.PRESENTATION_FILES:  # a renamed file would be hashed again unseen
+        assert (root / named).is_file(), named
+    assert not any(f.startswith(tracking.PRESENTATION_DIRS) for f in files)
+
+
+def test_fingerprint_ignores_presentation_folders_and_sees_computing_code(tmp_path):
+    """In a copy of the sources: an edit in stppc/viz (and a new module there) leaves the
+    fingerprint as it was, as does an edit of a named presentation file; an edit of the
+    engine or of an analysis module changes it."""
+    import shutil
+
+    src = Path(tracking.__file__).resolve().parents[2]
+    for sub in ("stppc", "pipelines"):
+        shutil.copytree(src / sub, tmp_path / sub, ignore=shutil.ignore_patterns(
+            "__pycache__", "*.pyc", "*.nbi", "*.nbc"))
+    before = tracking.code_fingerprint(tmp_path)
+    assert before == tracking.code_fingerprint()  # the copy hashes like the checkout
+
+    def edit(rel):
+        with open(tmp_path / rel, "a") as fh:
+            fh.write("\n# an edit\n")
+
+    edit("stppc/viz/figures.py")
+    (tmp_path / "stppc/viz/restyled.py").write_text('"""A new figure module."""\n')
+    edit("pipelines/figures.py")
+    assert tracking.code_fingerprint(tmp_path) == before
+    edit("stppc/engine/kernel.py")
+    after_engine = tracking.code_fingerprint(tmp_path)
+    assert after_engine != before
+    edit("stppc/analysis/robustness.py")
+    assert tracking.code_fingerprint(tmp_path) not in (before, after_engine)
+
+
+def test_presentation_code_is_keyed_by_the_stage_that_draws_it():
+    """Outside the fingerprint, a figure's code is in the key of the stage that renders it, so
+    restyling it redraws that stage's output (and recomputes nothing else)."""
+    from pipelines import figures, report
+
+    assert "stppc/viz/figures.py" in figures.CODE
+    assert "stppc/viz/robustness.py" in report.CODE  # the notebook draws the sensitivity figure

@@ -37,7 +37,8 @@ __all__ = [
     "FOREIGN_PARTIAL_AGE_S",
     "KEY_PACKAGES",
     "PARTIAL_GLOB",
-    "PRESENTATION_ONLY",
+    "PRESENTATION_DIRS",
+    "PRESENTATION_FILES",
     "RECORD_NAME",
     "TERMINAL_STATUSES",
     "THREAD_ENV",
@@ -55,6 +56,7 @@ __all__ = [
     "override_key",
     "overrides_conflict",
     "package_versions",
+    "presentation_only",
     "read_record_quietly",
     "remove_partial",
     "result_set",
@@ -109,36 +111,64 @@ def code_version() -> dict:
     return {"git_commit": commit, "git_dirty": dirty, "package_version": version}
 
 
-#: Sources that only present or look up results, never compute them: excluded from the
-#: fingerprint of the computing stages (the figures and report stages key on their own code).
-PRESENTATION_ONLY = frozenset({
-    "stppc/viz/figures.py", "stppc/store/runs.py", "stppc/store/catalog.py", "stppc/engine/progress.py",
-    "stppc/analysis/bench.py", "stppc/engine/preflight.py", "stppc/config/loader.py", "pipelines/figures.py",
-    "pipelines/report.py",
-    "pipelines/reproduce.py",
+#: Folders whose sources only present results (the figures, their style): excluded from the
+#: fingerprint of the computing stages with everything they will hold; the figures and report
+#: stages key on their own code (``pipelines.figures.CODE``, ``pipelines.report.CODE``).
+PRESENTATION_DIRS = ("stppc/viz/",)
+#: Single sources excluded likewise, each named because no presentation folder can hold it:
+#: it belongs to a computing package's layer or is an entry point named by its command.
+PRESENTATION_FILES = frozenset({
+    "stppc/store/runs.py",  # python -m stppc.store.runs: lists and compares run records
+    "stppc/store/catalog.py",  # the run catalog: reads records
+    "stppc/engine/progress.py",  # progress bars of the engine's loops
+    "stppc/engine/preflight.py",  # estimates before a run: refuses one, never changes it
+    "stppc/analysis/bench.py",  # make bench: timings, beside the code it times
+    "stppc/config/loader.py",  # composes configs: what it changes shows in the config hash
+    "pipelines/figures.py",  # keyed on its own code; the command is its module name
+    "pipelines/report.py",  # likewise
+    "pipelines/reproduce.py",  # the driver: runs the stages, computes nothing itself
 })
 
 
-def code_fingerprint() -> str:
+def presentation_only(rel: str) -> bool:
+    """Whether the repository-relative source ``rel`` (``stppc/viz/figures.py``) only
+    presents results: under one of :data:`PRESENTATION_DIRS` or one of
+    :data:`PRESENTATION_FILES`. Such a source is not part of :func:`code_fingerprint`.
+    """
+    return rel in PRESENTATION_FILES or rel.startswith(PRESENTATION_DIRS)
+
+
+def _root(root) -> Path:
+    return Path(__file__).resolve().parent.parent.parent if root is None else Path(root)
+
+
+def code_fingerprint(root=None) -> str:
     """Hash of the library and pipeline sources that compute results (all of ``stppc/`` and
-    ``pipelines/`` but :data:`PRESENTATION_ONLY`): the code version used for caching, which
-    also changes with uncommitted edits."""
-    root = Path(__file__).resolve().parent.parent.parent
+    ``pipelines/`` but what is :func:`presentation_only`): the code version used for caching,
+    which also changes with uncommitted edits.
+
+    Parameters
+    ----------
+    root : path, optional
+        The repository whose sources are hashed; this checkout by default.
+    """
+    root = _root(root)
     h = hashlib.sha256()
-    for rel in fingerprint_files():
+    for rel in fingerprint_files(root):
         h.update(rel.encode())
         h.update((root / rel).read_bytes())
     return h.hexdigest()[:16]
 
 
-def fingerprint_files() -> list[str]:
-    """Repository-relative paths of the sources :func:`code_fingerprint` hashes."""
-    root = Path(__file__).resolve().parent.parent.parent
+def fingerprint_files(root=None) -> list[str]:
+    """Repository-relative paths of the sources :func:`code_fingerprint` hashes (of the
+    repository ``root``, this checkout by default)."""
+    root = _root(root)
     out = []
     for sub in ("stppc", "pipelines"):
         for p in sorted((root / sub).rglob("*.py")):
             rel = p.relative_to(root).as_posix()
-            if rel not in PRESENTATION_ONLY:
+            if not presentation_only(rel):
                 out.append(rel)
     return out
 

@@ -1,3 +1,3 @@
 """Figures and their matplotlib style (presentation only)."""
 
-__all__ = ['figures']
+__all__ = ['figures', 'robustness']
