@@ -7,7 +7,7 @@ defaults:
 results: results/paper              # tables of make reproduce
 figures: reports/build/figures      # figures stage output
 # files of the repository: found from any working directory
-notebook: ${stppc_root:}/reports/report.py  # jupytext percent script kept in git (no outputs)
+notebook: ${stppc_root:}/reports/report_notebook.py  # jupytext percent script kept in git (no outputs)
 reconstruction: ${stppc_root:}/reports/reconstruction.md
 bench: ${stppc_root:}/results/bench.parquet  # shown when present (make bench)
 out: reports/build/report.html

@@ -1,10 +1,10 @@
 """Report stage: ``python -m pipelines.report [results=... figures=... out=...]``.
 
-Reads the jupytext notebook ``reports/report.py`` (kept in git without outputs), injects the
-paths after its ``parameters`` cell, executes it with nbclient and converts it with nbconvert
-into one self-contained HTML file (images embedded as data URIs, code hidden), by default
-``reports/build/report.html``. The notebook reads files only: the parquet tables, the run
-records, the figure PNGs and the scenario table ``<out stem>.scenario.json``.
+Reads the jupytext notebook ``reports/report_notebook.py`` (kept in git without outputs),
+injects the paths after its ``parameters`` cell, executes it with nbclient and converts it with
+nbconvert into one self-contained HTML file (images embedded as data URIs, code hidden), by
+default ``reports/build/report.html``. The notebook reads files only: the parquet tables, the
+run records, the figure PNGs and the scenario table ``<out stem>.scenario.json``.
 
 The scenario table (:func:`pipelines.provenance.provenance`) is computed here, before the
 notebook runs: each stage's overrides and every value in which its resolved config differs
@@ -109,7 +109,7 @@ def inputs(cfg: dict) -> dict:
     return found
 
 
-#: The mark of a section the notebook rendered as "does not verify" (reports/report.py).
+#: The mark of a section the notebook rendered as "does not verify" (reports/report_notebook.py).
 DAMAGED_MARK = 'class="damaged"'
 
 

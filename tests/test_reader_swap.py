@@ -126,7 +126,7 @@ def test_notebook_renders_a_swapped_table_as_not_verifying_in_red(sets, tmp_path
     rel = "compare/claims.parquet"
     shutil.copyfile(other / "results" / rel, case / "results" / rel)
     cfg = {"results": str(case / "results"), "figures": str(case / "build/figures"),
-           "notebook": str(ROOT / "reports/report.py"),
+           "notebook": str(ROOT / "reports/report_notebook.py"),
            "reconstruction": str(ROOT / "reports/reconstruction.md"),
            "bench": str(tmp_path / "none.parquet"), "out": str(tmp_path / "r/report.html"),
            "timeout": 300}

@@ -103,7 +103,7 @@ def fig_cfg(results, out, **kw):
 def report_cfg(results, figures, tmp_path):
     root = Path(__file__).resolve().parent.parent
     return {"results": str(results), "figures": str(figures),
-            "notebook": str(root / "reports/report.py"),
+            "notebook": str(root / "reports/report_notebook.py"),
             "reconstruction": str(root / "reports/reconstruction.md"),
             "bench": str(tmp_path / "no-bench.parquet"), "out": str(tmp_path / "r/report.html"),
             "timeout": 60, "force": False}

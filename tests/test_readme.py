@@ -45,7 +45,7 @@ pytestmark = [pytest.mark.cli]
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 LINKED = (".venv", "Makefile", "pyproject.toml", "pipelines", "conf",
-          "reports/report.py", "reports/reconstruction.md")
+          "reports/report_notebook.py", "reports/reconstruction.md")
 #: The flow on results/paper: stages and figure settings that do not change a set's results.
 FLOW = "--only simulate,compare,figures,report figures:formats=[png] figures:dpi=150"
 #: The replacement of the paper set: its records are what the README speaks of.
@@ -53,8 +53,8 @@ FAST_FLOW = "--only simulate,compare"
 #: A named set: its records and its report.
 SMALL = "--only simulate,report solver.t_end=3"
 #: Files and directories a user-facing text may not cite internal tracker numbers in.
-USER_FACING = ("README.md", "Makefile", "reports/report.py", "reports/reconstruction.md", "stppc",
-               "pipelines", "docs", "tests/golden")
+USER_FACING = ("README.md", "Makefile", "reports/report_notebook.py", "reports/reconstruction.md",
+               "stppc", "pipelines", "docs", "tests/golden")
 
 
 # --------------------------------------------------------------------------- the README
@@ -155,7 +155,7 @@ class Sandbox:
 def sources_digest() -> str:
     """sha256 over the files that decide whether a stage is reused."""
     h = hashlib.sha256()
-    for sub in ("stppc", "pipelines", "conf", "reports/report.py"):
+    for sub in ("stppc", "pipelines", "conf", "reports/report_notebook.py"):
         base = ROOT / sub
         for f in [base] if base.is_file() else sorted(base.rglob("*")):
             if f.is_file() and "__pycache__" not in f.parts:

@@ -209,7 +209,7 @@ class ReportConfig:
     figures: str = "reports/build/figures"
     # the repository's files wherever the command is started (resolver registered by
     # pipelines.common: the repository root)
-    notebook: str = "${stppc_root:}/reports/report.py"
+    notebook: str = "${stppc_root:}/reports/report_notebook.py"
     reconstruction: str = "${stppc_root:}/reports/reconstruction.md"
     bench: str = "${stppc_root:}/results/bench.parquet"
     out: str = "reports/build/report.html"
