@@ -1,10 +1,10 @@
 """Report stage: ``python -m pipelines.report [results=... figures=... out=...]``.
 
-Reads the jupytext notebook ``reports/report.py`` (kept in git without outputs), injects the
-paths after its ``parameters`` cell, executes it with nbclient and converts it with nbconvert
-into one self-contained HTML file (images embedded as data URIs, code hidden), by default
-``reports/build/report.html``. The notebook reads files only: the parquet tables, the run
-records, the figure PNGs and the scenario table ``<out stem>.scenario.json``.
+Reads the jupytext notebook ``reports/report_notebook.py`` (kept in git without outputs),
+injects the paths after its ``parameters`` cell, executes it with nbclient and converts it with
+nbconvert into one self-contained HTML file (images embedded as data URIs, code hidden), by
+default ``reports/build/report.html``. The notebook reads files only: the parquet tables, the
+run records, the figure PNGs and the scenario table ``<out stem>.scenario.json``.
 
 The scenario table (:func:`pipelines.provenance.provenance`) is computed here, before the
 notebook runs: each stage's overrides and every value in which its resolved config differs
@@ -14,8 +14,8 @@ manifest and copied into the record (``report.json``, key ``scenario``).
 Keyed like the figures stage (:func:`pipelines.figures.stage_key`): the sha256 of every input
 (tables, figure PNGs, the figures' run record, the reconstruction notes, the benchmark and
 robustness tables when present, the tolerance gate's golden files), of the scenario table,
-and of the notebook and this module. An unchanged key with an intact HTML file reuses the
-report and writes nothing.
+and of the notebook and the code in :data:`CODE`. An unchanged key with an intact HTML file
+reuses the report and writes nothing.
 
 Every input goes through the store's verified-read path (:func:`input_damage`): a run under
 ``results`` or the figures run that does not verify, or figures drawn from other tables than
@@ -49,8 +49,11 @@ from pipelines.figures import (
 )
 from stppc.errors import ConfigError
 from stppc.store import io, tracking
+from stppc.store.commit import ROBUSTNESS_RUNS
 
-CODE = ("pipelines/report.py",)
+#: Code the report's HTML depends on besides the notebook: this module and the figure the
+#: notebook draws itself (outside the code fingerprint, so no input run changes with it).
+CODE = ("pipelines/report.py", "stppc/viz/robustness.py")
 TITLE = "stppc reproduction report"
 #: nbconvert's lab template without its CDN scripts (require.js, MathJax, mermaid): the
 #: report needs no JavaScript, so the HTML file is complete offline.
@@ -97,7 +100,7 @@ def inputs(cfg: dict) -> dict:
     found = {f"results/{rel}": r / rel for rel in TABLES}
     found.update({f"figures/{p.name}": p for p in sorted(fig.glob("*.png"))})
     found["figures/run.json"] = fig / tracking.RECORD_NAME
-    for sub in ("robustness", "robustness_full"):
+    for sub in ROBUSTNESS_RUNS:  # either may be the one the notebook shows
         found.update({f"{sub}/{p.name}": p for p in sorted((r / sub).glob("*.parquet"))})
         found[f"{sub}/run.json"] = r / sub / tracking.RECORD_NAME
     found["reconstruction"] = Path(cfg["reconstruction"])
@@ -106,7 +109,7 @@ def inputs(cfg: dict) -> dict:
     return found
 
 
-#: The mark of a section the notebook rendered as "does not verify" (reports/report.py).
+#: The mark of a section the notebook rendered as "does not verify" (reports/report_notebook.py).
 DAMAGED_MARK = 'class="damaged"'
 
 
