@@ -49,6 +49,7 @@ class AblationSummary(Callback):
 def expected_jobs(sweep, exclude) -> list[str]:
     """The job directory names Hydra gives the jobs of one sweep of the standard set (its
     ``override_dirname``: the job's overrides, sorted, without ``exclude``)."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 

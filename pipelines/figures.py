@@ -21,17 +21,23 @@ intact files it returns the previous record and writes nothing.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
+import sys
+from importlib import metadata
 from pathlib import Path
 
 import hydra
+import numpy as np
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, plain
 from stppc.errors import ConfigError
+from stppc.store import commit as store
 from stppc.store import io, tracking
+from stppc.store.commit import RunDamaged
 
 ROOT = Path(__file__).resolve().parent.parent
 CODE = ("stppc/viz/figures.py", "stppc/viz/style/stppc.mplstyle", "pipelines/figures.py")
@@ -76,8 +82,6 @@ MAIN_VARIANTS = ("default",)
 def file_digest(path) -> str:
     """sha256 of a file's bytes (once per process while it is unchanged:
     :func:`stppc.store.commit.cached_sha256`)."""
-    from stppc.store import commit as store
-
     return store.cached_sha256(path)
 
 
@@ -104,8 +108,6 @@ def stage_key(inputs: dict, code, params: dict, packages=(), drop=()) -> str:
     drop : iterable of str
         Keys of JSON inputs that do not change the output (see :func:`json_digest`).
     """
-    from importlib import metadata
-
     h = hashlib.sha256()
     for name in sorted(inputs):
         p = Path(inputs[name])
@@ -133,8 +135,6 @@ def cached_record(record_path, key: str, force: bool = False) -> dict | None:
     """The stage record at ``record_path`` when it carries ``key`` and its run verifies
     (:func:`stppc.store.commit.verify`: every listed file byte for byte, the record sealed); else
     None. A run with the right key that does not verify is reported on stderr."""
-    from stppc.store import commit as store
-
     if force:
         return None
     rp = Path(record_path)
@@ -190,8 +190,6 @@ def run_states(results) -> dict:
     """Run directory (under ``results``) -> (state, record, why) of every run the stage may
     read, through the store's verified-read path (:func:`stppc.store.commit.run_state`): absent, ok
     or damaged. A run whose record names another stage counts as damaged."""
-    from stppc.store import commit as store
-
     r = Path(results)
     out = {}
     for run, stage in STAGE_OF.items():
@@ -216,8 +214,6 @@ def damaged_inputs(results, states=None) -> list[str]:
 
 def damage_error(results, problems) -> Exception:
     """The error of a reader that found damaged inputs: the first problem, and what to do."""
-    from stppc.store import commit as store
-
     more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
     return store.RunDamaged(f"{problems[0]}{more}; an input under {results} does not verify: "
                             "recompute its stage (make reproduce runs it again)")
@@ -258,8 +254,6 @@ def baseline_singularity(metrics=None, record=None):
     From the compare stage's metrics (``singularity_time`` and ``singularity_agent`` of the
     ``ptftc`` run) when they hold it, else from its run record (``runs`` with ``controller``,
     ``status``, ``event_time``, ``event_agent``). The agent may be None when not recorded."""
-    import numpy as np
-
     t = agent = None
     if metrics is not None and {"controller", "metric", "value"} <= set(metrics.columns):
         m = metrics[metrics["controller"] == "ptftc"]
@@ -279,6 +273,7 @@ def baseline_singularity(metrics=None, record=None):
 
 
 def _units(sim_cfg: dict):
+    # deferred: matplotlib takes ~2 s to load; only drawing needs it
     from stppc.viz import figures
 
     if sim_cfg.get("plant", {}).get("kind") == "pendulum":
@@ -299,7 +294,7 @@ def design_tracks(traj, design_traj, designs) -> tuple[dict, dict]:
     ``designs.parquet``, its trajectory taken from the compare stage's trajectory tables by the
     row's ``run`` (the main runs in ``trajectories.parquet``, the others in
     ``design_trajectories.parquet``). A label without trajectory rows is left out."""
-    import numpy as np
+    # deferred: pandas takes ~1.2 s to load
     import pandas as pd
 
     both = pd.concat([traj, design_traj], ignore_index=True)
@@ -318,8 +313,8 @@ def design_tracks(traj, design_traj, designs) -> tuple[dict, dict]:
 
 def draw(results) -> tuple[dict, dict]:
     """Draw every figure whose inputs exist; returns (name -> Figure, name -> missing reason)."""
+    # deferred: the problem builder loads numba; only the topology figure needs it
     from stppc.config.scenario import build_graph
-    from stppc.store import commit as store
     from stppc.viz import figures
 
     r = Path(results)
@@ -407,8 +402,6 @@ def figures_stage(cfg: dict) -> dict:
     the figure files and ``run.json`` are written into a staging directory and committed as
     the run ``out_dir`` in one step (:mod:`stppc.store.commit`); reused when the stage key is
     unchanged and the run verifies."""
-    from stppc.store import commit as store
-
     validate(cfg)
     results = Path(cfg["results"])
     states = run_states(results)
@@ -437,6 +430,7 @@ def figures_stage(cfg: dict) -> dict:
         staging = store.Staging(out, None)
         try:
             figs, missing = draw(results)
+            # deferred: matplotlib takes ~2 s to load; only drawing needs it
             from stppc.viz.figures import MAX_SIDE_PX, pixel_size, render
 
             for name, fig in figs.items():  # before any is rendered: nothing half written
@@ -471,14 +465,9 @@ def stops_on_damage(stage: str):
     """Decorator of an entry point: an input that does not verify
     (:class:`stppc.store.commit.RunDamaged`) ends the process with one line naming the stage, the
     file and why, and :data:`EXIT_DAMAGED`."""
-    import functools
-    import sys
-
     def wrap(fn):
         @functools.wraps(fn)
         def inner(*args, **kwargs):
-            from stppc.store.commit import RunDamaged
-
             try:
                 return fn(*args, **kwargs)
             except RunDamaged as exc:

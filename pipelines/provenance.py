@@ -10,8 +10,9 @@ import json
 from contextlib import contextmanager
 from pathlib import Path
 
+from pipelines.common import CONF_DIR, plain
 from stppc.store.commit import robustness_run
-from stppc.store.tracking import semantic_overrides
+from stppc.store.tracking import NON_SEMANTIC_KEYS, semantic_overrides
 
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("simulate", "compare", "ablate", "robustness", "figures", "report")
@@ -87,10 +88,10 @@ def differences(cfg: dict, reference: dict, ignore=()) -> list[dict]:
 def hydra_session():
     """A Hydra compose session on ``conf/``, unless one is active already (inside a Hydra app
     or :func:`reproduce`), with the stage schemas registered."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from pipelines.common import CONF_DIR
 
     for stage in ("compare", "robustness"):  # their modules register their schemas
         if _stage_present(stage):
@@ -106,9 +107,9 @@ def reference_config(stage: str, driver_defaults=None) -> dict:
     """The default config of ``stage``: composed with no overrides but the driver's own
     (:data:`DRIVER_DEFAULTS`; ``driver_defaults=()`` for the stand-alone stage, e.g. the full
     robustness design of ``make robustness``). Needs :func:`hydra_session`."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra import compose
 
-    from pipelines.common import plain
 
     defaults = DRIVER_DEFAULTS.get(stage, ()) if driver_defaults is None else driver_defaults
     extra = ["out_dir=reference"] if stage in SIM_STAGES else []
@@ -138,7 +139,6 @@ def _run_row(stage: str, where: Path, rec: dict | None, driver_defaults=None) ->
         return row
     row.update(status=rec.get("status"), config_hash=rec.get("config_hash"),
                overrides=recorded_overrides(stage, rec, driver_defaults), **_code_columns(rec))
-    from stppc.store.tracking import NON_SEMANTIC_KEYS
 
     if isinstance(rec.get("config"), dict) and (ROOT / "conf" / f"{CONFIG_NAME[stage]}.yaml"
                                                 ).is_file():

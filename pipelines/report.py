@@ -47,13 +47,17 @@ from pipelines.figures import (
     stage_key,
     stops_on_damage,
 )
+from pipelines.provenance import provenance
 from stppc.errors import ConfigError
+from stppc.store import commit as store
 from stppc.store import io, tracking
 from stppc.store.commit import ROBUSTNESS_RUNS
 
-#: Code the report's HTML depends on besides the notebook: this module and the figure the
-#: notebook draws itself (outside the code fingerprint, so no input run changes with it).
-CODE = ("pipelines/report.py", "stppc/viz/robustness.py")
+#: Code the report's HTML depends on besides the notebook: this module and the modules whose
+#: figures and captions the notebook draws itself (outside the code fingerprint, so no input
+#: run changes with them).
+CODE = ("pipelines/report.py", "stppc/viz/figures.py", "stppc/viz/robustness.py",
+        "stppc/analysis/bench.py")
 TITLE = "stppc reproduction report"
 #: nbconvert's lab template without its CDN scripts (require.js, MathJax, mermaid): the
 #: report needs no JavaScript, so the HTML file is complete offline.
@@ -118,8 +122,6 @@ def input_damage(cfg: dict) -> list[str]:
     under ``results`` or the figures run that does not verify (:func:`stppc.store.commit.run_state`),
     a figures run of another stage, or figures drawn from other tables than the ones under
     ``results`` now (a table changed since the figures stage ran)."""
-    from stppc.store import commit as store
-
     problems = damaged_inputs(cfg["results"])
     fig = Path(cfg["figures"])
     state, rec, why = store.run_state(fig)
@@ -191,6 +193,7 @@ def execute_off_main_thread(client, err) -> None:
 
 def build_html(cfg: dict) -> str:
     """Execute the notebook and return the HTML (heavy imports happen here only)."""
+    # deferred: the notebook runner only for the report
     import jupytext
     import nbformat
     from jinja2 import DictLoader
@@ -229,9 +232,6 @@ def report_stage(cfg: dict) -> dict:
     table itself and a seal (:mod:`stppc.store.commit`): a kill before the record leaves complete
     files beside an older record that no longer matches them, so the next run recomputes.
     Reused when the key is unchanged and the files verify."""
-    from pipelines.provenance import provenance
-    from stppc.store import commit as store
-
     validate(cfg)
     if problems := input_damage(cfg):  # before anything is computed or written
         raise damage_error(cfg["results"], problems)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
 import re
 import sys
 import time
@@ -50,6 +51,17 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pipelines import ablate
+from pipelines.common import (
+    CONF_DIR,
+    exit_status,
+    interruptible,
+    kept_text,
+    nested_children,
+    plain,
+    quote_path_overrides,
+)
+from pipelines.figures import figures_stage, validate
 from pipelines.provenance import (  # noqa: F401  (the driver's names, re-exported)
     _ABSENT,
     _REFERENCE,
@@ -75,7 +87,12 @@ from pipelines.provenance import (  # noqa: F401  (the driver's names, re-export
     reference_config,
     semantic_overrides,
 )
-from stppc.store.tracking import override_key
+from pipelines.report import report_stage
+from pipelines.report import validate as validate_report
+from stppc.errors import ConfigError
+from stppc.store import tracking
+from stppc.store.commit import RunBusy, RunDamaged
+from stppc.store.tracking import StageFailed, override_key, overrides_conflict
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Default locations; ``--name NAME`` puts a result set at ``results/NAME``, ``reports/build/NAME``.
@@ -161,9 +178,9 @@ class Context:
     def compose(self, config_name: str, overrides=()) -> dict:
         """The plain resolved config of ``config_name`` with ``overrides`` (as the entry
         points compose it)."""
+        # deferred: Hydra only inside a running Hydra app
         from hydra import compose
 
-        from pipelines.common import plain, quote_path_overrides
 
         extra = ["force=true"] if self.force else []
         # the paths of a result set may hold any character (quoted for Hydra's grammar)
@@ -178,8 +195,6 @@ def _tracked(stage: str, fn, cfg: dict, out: Path, ctx: Context) -> dict:
     does: the stage commits through :func:`stppc.store.tracking.tracked_run`, its record marked
     as a stage of the result set ``ctx.results`` (:func:`stppc.store.tracking.result_set`: a
     stage run alone into it later keeps the named-set rule)."""
-    from stppc.store import tracking
-
     ov = [*ctx.for_stage(stage), *(["force=true"] if ctx.force else [])]
     ident = {"results": str(ctx.results.absolute()), "overrides": ctx.requested(stage),
              "driver_defaults": list(DRIVER_DEFAULTS.get(stage, ()))}
@@ -191,8 +206,6 @@ def _sim_stage(ctx: Context, stage: str, load) -> Outcome:
     """A simulation stage writing ``<results>/<stage>``: reused when its run record matches
     the composed config and the code (checked before ``load`` imports the stage's module,
     which may pull in numba); else run through the function ``load()`` returns."""
-    from stppc.store import tracking
-
     out = ctx.results / stage
     cfg = ctx.stage_config(stage)
     if tracking.reuse(out, cfg, stage) is not None:
@@ -211,6 +224,7 @@ def _missing(stage: str, lacks: str) -> Outcome | None:
 
 def run_simulate(ctx: Context) -> Outcome:
     def load():
+        # deferred: loads the compiled engine (numba); not needed before the stage runs
         from stppc.stages import simulate as stages
 
         return stages.simulate_stage
@@ -238,8 +252,6 @@ def run_ablate(ctx: Context) -> Outcome:
         return missing
 
     def load():
-        from pipelines import ablate
-
         return ablate.standard_set
 
     o = _sim_stage(ctx, "ablate", load)
@@ -249,8 +261,6 @@ def run_ablate(ctx: Context) -> Outcome:
 
 
 def run_figures(ctx: Context) -> Outcome:
-    from pipelines.figures import figures_stage
-
     out = ctx.build / "figures"
     cfg = ctx.stage_config("figures")
     rec = figures_stage(cfg)
@@ -264,8 +274,6 @@ def run_figures(ctx: Context) -> Outcome:
 
 
 def run_report(ctx: Context) -> Outcome:
-    from pipelines.report import report_stage
-
     out = ctx.build / "report.html"
     cfg = ctx.stage_config("report")
     rec = report_stage(cfg)
@@ -280,6 +288,7 @@ def run_robustness(ctx: Context) -> Outcome:
     import pipelines.robustness  # noqa: F401  (registers the robustness schema with Hydra)
 
     def load():
+        # deferred: loads the compiled engine (numba); not needed before the stage runs
         from stppc.analysis import robustness
 
         return robustness.robustness_stage
@@ -305,8 +314,6 @@ def replacement_conflict(ctx: Context, only=None) -> str | None:
     without overrides (the paper scenario) may be replaced: plain ``make reproduce``
     rebuilds it. The rule itself is :func:`stppc.store.tracking.overrides_conflict`, which a stage
     run alone into the set applies too."""
-    from stppc.store.tracking import overrides_conflict
-
     old, new = {}, {}
     for stage in SIM_STAGES:
         if only and stage not in only:
@@ -396,14 +403,11 @@ def line(k, stage, text):
 
 def reproduce(ctx: Context, only=None) -> dict:
     """Run the stages in order; returns stage -> :class:`Outcome`."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra import initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from pipelines.common import CONF_DIR
-    from stppc.errors import ConfigError
-    from stppc.store.commit import RunBusy, RunDamaged
-    from stppc.store.tracking import StageFailed
 
     outcomes = {}
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR, job_name="reproduce"):
@@ -486,8 +490,6 @@ def summary(ctx: Context, outcomes: dict, wall: float) -> int:
 def _not_a_directory(path) -> str | None:
     """Why ``path`` cannot hold the stages' output (a file, under a file, not writable), or
     None; checked before any stage runs."""
-    import os
-
     p = Path(path).absolute()
     # room for what the stages add: ``.<name>.stppc`` sidecars, staging and file names
     longest = max((len(os.fsencode(part)) for part in p.parts), default=0)
@@ -513,10 +515,10 @@ def bad_paths(ctx: Context, only=None) -> str | None:
     name too long for the file system; an override of any requested stage that Hydra or
     the schema refuses (a later stage's bad value would otherwise surface after the
     simulation stages computed); the report's notebook or reconstruction file missing."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from stppc.errors import ConfigError
 
     for flag, path in (("--results", ctx.results), ("--build", ctx.build)):
         if problem := _not_a_directory(path):
@@ -529,11 +531,9 @@ def bad_paths(ctx: Context, only=None) -> str | None:
             try:
                 cfg = ctx.stage_config(stage)
                 if stage == "figures":  # its values (dpi, formats): no heavy import
-                    from pipelines.figures import validate
 
                     validate(cfg)
                 if stage == "report":  # its values (timeout, notebook), not yet its inputs
-                    from pipelines.report import validate as validate_report
 
                     validate_report({**cfg, "results": str(ROOT)})
             except (ConfigError, HydraException, OmegaConfBaseException) as exc:
@@ -549,8 +549,6 @@ def main(argv=None) -> int:
     """``python -m pipelines.reproduce``: the exit status (0 done, 1 a stage failed, 2 bad
     input, 3 busy; 130 or 143 interrupted by SIGINT or SIGTERM, with one line naming the
     stage and what was kept, the stage's child processes ended and its staging removed)."""
-    from pipelines.common import exit_status, interruptible, kept_text, nested_children
-
     args = parse_args(sys.argv[1:] if argv is None else argv)
     box: list = []
     with nested_children() as nested, interruptible(final=argv is None):

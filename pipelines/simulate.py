@@ -12,6 +12,8 @@ import hydra
 from omegaconf import DictConfig
 
 from pipelines.common import CONF_DIR, cli, guarded, run_stage
+from stppc.store import commit as store
+from stppc.store import tracking
 
 
 def simulate(cfg: dict, out_dir, overrides=None) -> dict:
@@ -21,14 +23,12 @@ def simulate(cfg: dict, out_dir, overrides=None) -> dict:
     every worker only to find that there is nothing to do. The check is the stage's own
     first step (:func:`stppc.store.tracking.reuse` after :func:`stppc.store.commit.check_target`,
     read without the lock, quiet); anything else goes to the stage, which repeats it."""
-    from stppc.store import commit as store
-    from stppc.store import tracking
-
     target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
                                 stage="simulate")
     rec = tracking.reuse(target, cfg, "simulate")
     if rec is not None:
         return rec
+    # deferred: loads the compiled engine (numba); not needed before the stage runs
     from stppc.stages import simulate as stages
 
     return stages.simulate_stage(cfg, out_dir, overrides=overrides)

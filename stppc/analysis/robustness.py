@@ -66,6 +66,7 @@ from scipy.stats import qmc
 
 from ..config.scenario import build_problem, stack
 from ..config.schema import ControllerConfig, StppcConfig
+from ..engine.progress import bar
 from ..engine.simulate import run_rk4
 from ..errors import ConfigError, as_typed
 from ..model.plant import torque_demand
@@ -1153,7 +1154,6 @@ def compute(cfg: dict) -> Robustness:
         for r in ROLES + tuple(p.designs):
             p.problem(r)
     timings["build_s"] = time.perf_counter() - t0
-    from ..engine.progress import bar
 
     t0 = time.perf_counter()
     drows: list = []

@@ -57,6 +57,7 @@ import ctypes
 import errno
 import fcntl
 import hashlib
+import io as _io
 import json
 import os
 import secrets
@@ -69,6 +70,8 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
+from ..errors import ConfigError
+from . import io
 from .osutil import _FAULT, fault_point, process_alive  # noqa: F401  (re-exported)
 
 __all__ = [
@@ -243,8 +246,6 @@ def check_target(out_dir, key: str = "out_dir", container: bool = False,
     ``stage`` (it would be replaced by a run of a different kind), holds files that are
     not a stppc run (they would be replaced; a ``container``, a sweep directory, holds its
     jobs), or cannot be written. Writes nothing."""
-    from ..errors import ConfigError
-
     if out_dir is None or (isinstance(out_dir, str) and not out_dir.strip()):
         raise ConfigError(key, out_dir, "must name a directory for the run's output")
     try:
@@ -266,8 +267,6 @@ def _short(value) -> str:
 
 
 def _checked(target: Path, given: str, key: str, container: bool, stage: str | None) -> Path:
-    from ..errors import ConfigError
-
     if target.is_symlink():  # commit where the data lives, not over the link
         target = target.resolve()
     if (git := _in_git(target)) is not None:
@@ -621,8 +620,6 @@ def verify(run_dir, strict: bool = True, record_name: str = RECORD_NAME) -> list
     module doc for every check). ``strict``: unlisted files count as a fault (leaf runs);
     ``record_name``: the record's file name (the report keeps ``report.json`` beside its
     HTML file)."""
-    from . import io
-
     run_dir = Path(run_dir)
     rp = run_dir / record_name
     if not rp.is_file():
@@ -685,8 +682,6 @@ def verify(run_dir, strict: bool = True, record_name: str = RECORD_NAME) -> list
 
 def load_verified(run_dir) -> tuple[dict | None, list[str]]:
     """(record, problems): the record of ``run_dir`` when it verifies, else None and why."""
-    from . import io
-
     probs = verify(run_dir)
     if probs:
         return None, probs
@@ -775,8 +770,6 @@ class Staging:
             self.names.append(name)
 
     def write_parquet(self, df, name: str, metadata: dict | None = None) -> Path:
-        from . import io
-
         meta = dict(metadata or {})
         if self.config_hash is not None:
             meta["config_hash"] = self.config_hash
@@ -784,16 +777,12 @@ class Staging:
         return io.write_parquet(df, self.dir / name, metadata=meta)
 
     def write_bytes(self, data: bytes, name: str) -> Path:
-        from . import io
-
         self._add(name)
         return io.write_bytes(data, self.dir / name)
 
     def commit(self, record: dict) -> dict:
         """Write the record (with the manifest of every file written here, and its seal)
         and swap the staging directory into the target. Returns the sealed record."""
-        from . import io
-
         rec = sealed({**record, "files": manifest(self.dir, self.names)})
         io.write_json(rec, self.dir / RECORD_NAME)
         _fsync_dir(self.dir)
@@ -809,8 +798,6 @@ def commit_container(run_dir, record: dict, files=(), children=()) -> dict:
     committed on their own): ``files`` of its own (already written atomically) and the
     sha256 of each child's record go into the manifest; the record is written last, so a
     kill before it leaves the previous record, which then no longer verifies."""
-    from . import io
-
     run_dir = Path(run_dir)
     kids = {c: file_sha256(run_dir / c / RECORD_NAME) for c in children}
     rec = sealed({**record, "files": manifest(run_dir, files), "children": kids})
@@ -820,8 +807,6 @@ def commit_container(run_dir, record: dict, files=(), children=()) -> dict:
 
 def record_attempt(target, record: dict) -> Path:
     """Keep the record of a failed attempt in the sidecar; the run itself is untouched."""
-    from . import io
-
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     path = sidecar(target) / ATTEMPTS / f"{stamp}-{host_name()}-{os.getpid()}" / RECORD_NAME
     io.write_json(sealed(record), path)
@@ -881,8 +866,6 @@ def run_state(run_dir, record_name: str = RECORD_NAME) -> tuple[str, dict | None
     record: nothing to check them against; the record or ``{}``, and why) or ``"damaged"``
     (why, naming the file: :func:`verify`). Readers that must show only verified data treat
     ``"legacy"`` as unusable; the report shows it under a note saying it is unverified."""
-    from . import io
-
     run_dir = Path(run_dir)
     rp = run_dir / record_name
     if not rp.is_file():
@@ -968,8 +951,7 @@ def read_table(run_dir, name: str, record: dict | None = None):
     read are the bytes checked against the record's sha256. Raises :class:`RunDamaged`
     naming the file otherwise, :class:`FileNotFoundError` when the run does not list it (a
     table that stage did not write)."""
-    import io as _io
-
+    # deferred: pyarrow takes ~0.6 s to load and not every caller reads parquet
     import pyarrow.parquet as pq
 
     run_dir = Path(run_dir)

@@ -31,6 +31,11 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
+from ..errors import ConfigError
+from . import commit as store
+from . import io
 from .commit import NON_SEMANTIC_KEYS, canonical_config, config_hash  # noqa: F401
 
 __all__ = [
@@ -331,8 +336,6 @@ class StageFailed(RuntimeError):
 
 def load_record(out_dir) -> dict | None:
     """The run record in ``out_dir``, or None when absent or unreadable."""
-    from . import io
-
     path = Path(out_dir) / RECORD_NAME
     if not path.is_file():
         return None
@@ -370,8 +373,6 @@ def reusable(out_dir, cfg: dict, force: bool = False, quiet: bool = False,
     byte for byte as its record lists it, the parquet files carrying the record's config
     hash, the record sealed, nothing unlisted); else None. A run of this config that does
     not verify is reported file by file on stderr (unless ``quiet``): it will be recomputed."""
-    from . import commit as store
-
     if force:
         return None
     rec = load_record(out_dir)
@@ -408,8 +409,6 @@ def remove_partial(out_dir) -> list[Path]:
     of another host younger than :data:`FOREIGN_PARTIAL_AGE_S`. Returns the removed paths.
     (A run is written in a staging directory, :mod:`stppc.store.commit`; this is for the files a
     container run writes at its own level.)"""
-    from . import io
-
     out = Path(out_dir)
     removed = []
     if not out.is_dir():
@@ -433,8 +432,6 @@ def remove_partial(out_dir) -> list[Path]:
 
 def _failed(stage: str, cfg: dict, target, timer: Timer, overrides, exc: Exception) -> StageFailed:
     """Record a failed attempt beside the run (never over it) and the one-line error."""
-    from . import commit as store
-
     rec = run_record(cfg, stage, "failed", timer, overrides,
                      extra={"error": f"{type(exc).__name__}: {exc}",
                             "traceback": traceback.format_exc(limit=30)})
@@ -472,9 +469,6 @@ def tracked_run(stage: str, cfg: dict, out_dir, produce, overrides=None, n_runs:
     validate : callable, optional
         ``validate(cfg)`` raises :class:`~stppc.errors.ConfigError` on bad input.
     """
-    from ..errors import ConfigError
-    from . import commit as store
-
     target = store.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
                                 stage=stage)
     cached = reuse(target, cfg, stage)
@@ -518,9 +512,6 @@ def tracked_container(stage: str, cfg: dict, out_dir, produce, overrides=None) -
     place and the record, listing their sha256 and each child record's sha256, last
     (:func:`stppc.store.commit.commit_container`). A status outside :data:`TERMINAL_STATUSES`
     records an attempt and raises :class:`StageFailed`; the previous record stays."""
-    from ..errors import ConfigError
-    from . import commit as store
-
     target = store.check_target(out_dir, container=True, stage=stage)
     cached = reuse(target, cfg, stage)
     if cached is not None:
@@ -557,8 +548,6 @@ def reuse(target, cfg: dict, stage: str | None = None) -> dict | None:
     instant (:func:`stppc.store.commit.tidy`: never waiting, never touching a live writer's
     staging). Quiet: a damaged run is reported once, under the lock, where it is
     recomputed."""
-    from . import commit as store
-
     rec = reusable(target, cfg, force=bool(cfg.get("force")), quiet=True, stage=stage)
     if rec is not None:
         rec["reused"] = True
@@ -571,8 +560,6 @@ def reuse(target, cfg: dict, stage: str | None = None) -> dict | None:
 def _refuse_set_replacement(target, stage: str, overrides, cfg: dict, given=None) -> None:
     """Bad input: the named-set rule (:func:`set_conflict`) would be broken (the line
     names ``out_dir`` as the user gave it)."""
-    from ..errors import ConfigError
-
     if why := set_conflict(target, stage, overrides, cfg):
         shown = cfg.get("out_dir") if given is None else given
         raise ConfigError("out_dir", str(shown if shown is not None else target), why)
@@ -586,6 +573,7 @@ def _preflight(cfg: dict, target, n_runs: int) -> None:
     """Refuse work too large for the machine before it starts (:mod:`stppc.engine.preflight`)."""
     if "solver" not in cfg:
         return
+    # deferred: the engine's layout loads numba (the designs); only the preflight needs it
     from ..engine import preflight
 
     preflight.check(cfg, target, n_runs=n_runs)
@@ -607,8 +595,6 @@ def headline_metrics(table, cfg: dict) -> dict:
     (``max_abs_zeta_after_T_b``, ``max_tracking_error_after_T_b``, ``sat_fraction``,
     ``peak_abs_u``; tested); ``min_margin_after_T_a`` and ``t_last`` are the record's own. A
     metric whose window holds no sample (the run stopped earlier) is None."""
-    import numpy as np
-
     ctrl = cfg.get("controller", {})
     t = table["t"].to_numpy()
     after_b = t >= float(ctrl.get("T_b", 0.0))

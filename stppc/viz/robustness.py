@@ -38,6 +38,7 @@ def sensitivity_figure(sens: pd.DataFrame, controllers=CONTROLLERS):
     matplotlib.figure.Figure
         The figure (no file output, no pyplot state).
     """
+    # deferred: matplotlib takes ~2 s to load; only drawing needs it
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
