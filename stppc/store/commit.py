@@ -62,7 +62,6 @@ import json
 import os
 import secrets
 import shutil
-import socket
 import sys
 import time
 from contextlib import contextmanager
@@ -72,7 +71,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from . import io
-from .osutil import _FAULT, fault_point, process_alive  # noqa: F401  (re-exported)
+from .osutil import _FAULT, fault_point, host_name, process_alive  # noqa: F401  (re-exported)
 
 __all__ = [
     "ATTEMPTS",
@@ -184,10 +183,6 @@ def sidecar(target) -> Path:
     t = Path(target).absolute()
     return t.parent / f".{t.name}{SIDECAR_SUFFIX}"
 
-
-def host_name() -> str:
-    """This host's name, as the store's records and staging names carry it."""
-    return socket.gethostname() or "host"
 
 
 def _is_ours(entry: Path) -> bool:

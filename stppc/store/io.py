@@ -16,14 +16,13 @@ from __future__ import annotations
 import json
 import os
 import re
-import socket
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .osutil import fault_point, process_alive
+from .osutil import fault_point, host_name, process_alive
 
 __all__ = [
     "TMP_NAME",
@@ -52,10 +51,6 @@ if TYPE_CHECKING:
 #: cleanup can tell a killed writer's leftovers from another live process's write.
 TMP_NAME = re.compile(r"^\.(?P<name>.+)\.(?P<host>[A-Za-z0-9._-]+)~(?P<pid>\d+)~[^.~]+\.tmp$")
 
-
-def host_name() -> str:
-    """This host's name as it appears in temporary file names."""
-    return re.sub(r"[^A-Za-z0-9._-]", "_", socket.gethostname()) or "host"
 
 
 def _tmp_path(path: Path) -> Path:

@@ -1,16 +1,26 @@
-"""OS helpers of the store: the fault points of the reliability tests and process liveness
-(the lowest module of :mod:`stppc.store`: io and commit both use them)."""
+"""OS helpers of the store: the fault points of the reliability tests, process liveness and
+the host name (the lowest module of :mod:`stppc.store`: io and commit both use them)."""
 
 from __future__ import annotations
 
 import errno
 import os
+import re
 import signal
+import socket
 import time
 
-__all__ = ["fault_point", "process_alive"]
+__all__ = ["fault_point", "host_name", "process_alive"]
 
 _FAULT = {"count": 0}
+
+
+def host_name() -> str:
+    """This host's name as the store writes it into records, lock holders, staging and
+    temporary file names: characters other than letters, digits, ``.``, ``_`` and ``-``
+    become ``_``, so that a name never breaks the ``<host>~<pid>~`` fields those names are
+    parsed by, and every writer and reader compares the same spelling."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", socket.gethostname()) or "host"
 
 
 def fault_point(what: str) -> None:
