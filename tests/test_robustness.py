@@ -13,6 +13,7 @@ from scipy import stats
 from stppc.analysis import metrics
 from stppc.analysis import robustness as rob
 from stppc.analysis.claims import Thresholds
+from stppc.analysis.robustness import simulation as rob_sim
 from stppc.errors import ConfigError
 from stppc.store import io, tracking
 from tests.stage_configs import compose_stage, run_module
@@ -195,7 +196,7 @@ def _synthetic_samples(params, n=256, seed=1):
             r["claim4"] = (bool((vals["T_p"] > 3.0) == (vals["u_max_ratio"] > 0.9))
                            if ctrl == "ptftc" else None)
             rows.append(r)
-    return rob._frame(rows), u
+    return rob_sim._frame(rows), u
 
 
 def test_sensitivity_finds_the_deciding_parameter_and_the_pair(params):

@@ -193,7 +193,7 @@ def test_fingerprint_ignores_presentation_folders_and_sees_computing_code(tmp_pa
     edit("stppc/engine/kernel.py")
     after_engine = tracking.code_fingerprint(tmp_path)
     assert after_engine != before
-    edit("stppc/analysis/robustness.py")
+    edit("stppc/analysis/robustness/simulation.py")
     assert tracking.code_fingerprint(tmp_path) not in (before, after_engine)
 
 

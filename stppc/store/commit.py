@@ -102,7 +102,6 @@ __all__ = [
     "file_sha256",
     "forget_digests",
     "holder",
-    "host_name",
     "leftovers",
     "load_verified",
     "lock",

@@ -27,7 +27,6 @@ from .osutil import fault_point, host_name, process_alive
 __all__ = [
     "TMP_NAME",
     "CorruptFileError",
-    "host_name",
     "parquet_metadata",
     "read_json",
     "read_parquet",
