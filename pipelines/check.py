@@ -18,16 +18,15 @@ import sys
 from pathlib import Path
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, ROOT, cli, guarded, overrides, plain
+from pipelines.common import CONF_DIR, ROOT, cli, guarded, overrides, plain, register_configs
 from stppc.analysis import comparison, gate, gate_scenarios
 from stppc.engine.simulate import precompile_orders
 from stppc.errors import ConfigError
 from stppc.store import io, tracking
 
-ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
+register_configs(["compare_schema"])
 EXIT_DRIFT = 1
 EXIT_REFUSED = 2
 #: Golden file of :mod:`stppc.analysis.gate_scenarios`, in the directory of ``gate.golden``.

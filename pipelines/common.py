@@ -27,13 +27,12 @@ from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
-from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from stppc.config.schema import StppcConfig
+from stppc.config import loader
 from stppc.errors import ConfigError
 from stppc.store import tracking
 from stppc.store.commit import RunBusy, process_alive
@@ -70,10 +69,10 @@ warnings.filterwarnings("ignore", category=UserWarning,
                         message=r"\s*'hydra/launcher/\w+' is validated against ConfigStore")
 
 
-def register_configs() -> None:
-    ConfigStore.instance().store(name="stppc_schema", node=StppcConfig)
-    # ${stppc_root:} = the repository root (the launcher configs put numba's cache there)
-    OmegaConf.register_new_resolver("stppc_root", lambda: str(ROOT), replace=True)
+def register_configs(names=("stppc_schema",)) -> None:
+    """Register the structured-config schemas ``names`` and the ``${stppc_root:}`` resolver
+    with Hydra (:func:`stppc.config.loader.register`, the one place that does)."""
+    loader.register(names)
 
 
 register_configs()

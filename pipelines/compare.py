@@ -8,13 +8,12 @@ ledger needs); writes ``trajectories.parquet``, ``metrics.parquet``, ``claims.pa
 from __future__ import annotations
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, cli, guarded, run_stage
+from pipelines.common import CONF_DIR, cli, guarded, register_configs, run_stage
 from stppc.analysis import comparison
 
-ConfigStore.instance().store(name="compare_schema", node=comparison.CompareConfig)
+register_configs(["compare_schema"])
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="compare")

@@ -11,13 +11,12 @@ and ``run.json`` (last) into ``out_dir``. ``robustness.samples=64`` is the reduc
 from __future__ import annotations
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, cli, guarded, run_stage
+from pipelines.common import CONF_DIR, cli, guarded, register_configs, run_stage
 from stppc.analysis import robustness
 
-ConfigStore.instance().store(name="robustness_schema", node=robustness.RobustnessConfig)
+register_configs(["robustness_schema"])
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="robustness")

@@ -3,24 +3,19 @@ import os
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".numba_cache"))
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
 
 
-def compose_plain(overrides=()):
-    """Compose the project config like the entry points do and return a plain dict."""
-    import pipelines.common  # noqa: F401  (registers the schema)
+def compose_plain(overrides=(), name="config"):
+    """``conf/<name>.yaml`` with ``overrides`` as the plain dict a stage gets, ``out_dir``
+    None, not validated (tests build bad problems from it):
+    :func:`stppc.config.loader.load`, the library's one compose path."""
+    from stppc.config import loader
 
-    with initialize_config_dir(version_base="1.3", config_dir=CONF):
-        cfg = compose(config_name="config", overrides=list(overrides))
-    d = OmegaConf.to_container(cfg, resolve=False)
-    d.pop("hydra", None)
-    d["out_dir"] = None
-    return d
+    return loader.load(overrides, name, validate=False)
 
 
 @pytest.fixture(scope="session")

@@ -6,23 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
-
-from tests.conftest import CONF
+from tests.conftest import compose_plain
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def compose_stage(config_name: str, overrides=()) -> dict:
-    import pipelines.compare  # noqa: F401  (registers compare_schema)
-
-    with initialize_config_dir(version_base="1.3", config_dir=CONF):
-        cfg = compose(config_name=config_name, overrides=list(overrides))
-    d = OmegaConf.to_container(cfg, resolve=False)
-    d.pop("hydra", None)
-    d["out_dir"] = None
-    return d
+    """The plain config of the stage ``config_name`` (:func:`tests.conftest.compose_plain`)."""
+    return compose_plain(overrides, config_name)
 
 
 def run_module(module: str, *args, timeout=600) -> subprocess.CompletedProcess:

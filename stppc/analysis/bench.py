@@ -777,17 +777,11 @@ def scaling_figure(df: pd.DataFrame):
 
 
 def _paper_config() -> dict:
-    """The resolved paper config, composed from conf/ like the entry points do (Hydra's compose
-    API is imported here only, when the bench runs as a program)."""
-    from omegaconf import OmegaConf
-
+    """The resolved paper config, composed from conf/ like the entry points do
+    (:func:`stppc.config.loader.load`, which imports Hydra only when the bench runs)."""
     from ..config import loader
 
-    cfg = loader.compose(name="config")
-    d = OmegaConf.to_container(cfg, resolve=False)
-    d.pop("hydra", None)
-    d["out_dir"] = None
-    return d
+    return loader.load(name="config", validate=False)
 
 
 def main(argv=None) -> int:
