@@ -18,6 +18,20 @@ def compose_plain(overrides=(), name="config"):
     return loader.load(overrides, name, validate=False)
 
 
+def pytest_configure(config):
+    """The test processes run numba's parallel kernels on its own thread pool (workqueue),
+    not on GNU OpenMP: a child forked from a process that has used OpenMP aborts when it uses
+    it too, and :func:`tests.stage_configs.start_cli` forks children that simulate. The
+    processes the tests start choose their threading layer as the users' do."""
+    os.environ["NUMBA_THREADING_LAYER"] = "workqueue"
+    try:
+        import numba
+
+        numba.get_num_threads()  # starts the pool: the layer is fixed from here on
+    finally:
+        del os.environ["NUMBA_THREADING_LAYER"]
+
+
 @pytest.fixture(scope="session")
 def paper_cfg():
     return compose_plain()

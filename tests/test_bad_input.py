@@ -11,10 +11,11 @@ group options, malformed overrides) ``pipelines.common.cli`` turns into one line
 import os
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+
+from tests.stage_configs import start_cli
 
 pytestmark = [pytest.mark.cli]
 
@@ -83,6 +84,7 @@ def _env():
 
 
 def _run(case_dir: Path, overrides):
+    """``python -m pipelines.simulate overrides`` as a real process in ``case_dir``."""
     case_dir.mkdir(parents=True)
     return subprocess.run([sys.executable, "-m", "pipelines.simulate", *overrides],
                           cwd=case_dir, capture_output=True, text=True, env=_env(),
@@ -91,27 +93,46 @@ def _run(case_dir: Path, overrides):
 
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory):
-    """Every case through the real CLI, two at a time (one per core)."""
+    """Every case through the command line in a forked child, two at a time (one per core)."""
     root = tmp_path_factory.mktemp("bad_input")
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {case: pool.submit(_run, root / case, ov) for case, ov, _ in CASES}
-        return {case: (root / case, f.result()) for case, f in futures.items()}
+    out = {}
+    for i in range(0, len(CASES), 2):
+        started = []
+        for case, ov, _ in CASES[i:i + 2]:
+            (root / case).mkdir()
+            started.append((case, start_cli("pipelines.simulate", *ov, cwd=root / case,
+                                            env=_env())))
+        out.update({case: (root / case, p.wait(300)) for case, p in started})
+    return out
 
 
 def test_table_has_at_least_25_cases_with_distinct_names():
     assert len(CASES) >= 25 and len({c for c, _, _ in CASES}) == len(CASES)
 
 
-@pytest.mark.slow  # 33 processes, two at a time
-@pytest.mark.parametrize("case,overrides,named", CASES, ids=[c for c, _, _ in CASES])
-def test_bad_input_stops_with_one_line_and_writes_nothing(outcomes, case, overrides, named):
-    case_dir, p = outcomes[case]
+def _stops_with_one_line(case_dir, p, named):
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, p.stderr
     assert lines[0].startswith("error: ") and named in lines[0], lines[0]
     assert "Traceback" not in p.stderr and "simulate:" not in p.stdout
     assert not any(case_dir.iterdir()), sorted(map(str, case_dir.rglob("*")))
+
+
+@pytest.mark.parametrize("case,overrides,named", CASES, ids=[c for c, _, _ in CASES])
+def test_bad_input_stops_with_one_line_and_writes_nothing(outcomes, case, overrides, named):
+    _stops_with_one_line(*outcomes[case], named)
+
+
+#: Cases also run as real processes: an error of Hydra's parsing, one of the schema, one of
+#: the problem builder (inside the task).
+END_TO_END = ["syntax-unclosed-list", "type-float-from-text", "no-spanning-tree"]
+
+
+@pytest.mark.parametrize("case", END_TO_END)
+def test_bad_input_in_a_real_process_stops_with_one_line(case, tmp_path):
+    _, overrides, named = next(c for c in CASES if c[0] == case)
+    _stops_with_one_line(tmp_path / "case", _run(tmp_path / "case", overrides), named)
 
 
 def test_bad_input_with_an_explicit_out_dir_leaves_neither_it_nor_hydra_dirs(tmp_path):
