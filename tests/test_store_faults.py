@@ -6,7 +6,12 @@ absent when there was none); never a mix. Then an uninterrupted rerun must give 
 byte-identical to a run made in a fresh directory, and a full disk (``enospc@K``) at every
 write point must keep the good run and exit with one line.
 
-The stages run as users run them, through their command lines, on short horizons.
+The stages run as users run them, through their command lines, on short horizons: in forked
+children of the test process (:func:`tests.stage_configs.run_cli`: the same ``sys.argv``, Hydra
+parsing, ``cli(main)`` and write points, without a new interpreter importing numba, pandas and
+Hydra for each of the many kills; a SIGKILL at a write point kills that child there). The
+reference runs the resumed ones are compared with, and the report's runs (a notebook kernel),
+are real processes.
 """
 
 from __future__ import annotations
@@ -16,13 +21,13 @@ import shutil
 import signal
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
 from stppc.store import commit as store
 from stppc.store import io, tracking
+from tests.stage_configs import run_cli, start_cli
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
@@ -39,14 +44,24 @@ def _env(**extra):
 
 
 def _run(args, **env):
+    """``python -m args`` with ``env`` added, in a forked child."""
+    return run_cli(*args, env=_env(**env), timeout=300)
+
+
+def _start(args, **env):
+    return start_cli(*args, env=_env(**env))
+
+
+def _process(args, **env):
+    """``python -m args`` as a real process."""
     return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True,
                           text=True, env=_env(**env), timeout=300, check=False)
 
 
-def _write_points(args, tmp_path) -> list[str]:
+def _write_points(args, tmp_path, run=_run) -> list[str]:
     """The write points of one uninterrupted run (``STPPC_FAULT_LOG``), in order."""
     log = tmp_path / "points.log"
-    p = _run(args, STPPC_FAULT_LOG=str(log))
+    p = run(args, STPPC_FAULT_LOG=str(log))
     assert p.returncode == 0, p.stdout + p.stderr
     return [line.split(" ", 2)[2] for line in log.read_text().splitlines()]
 
@@ -80,11 +95,14 @@ LEAF_STAGES = {
 OTHER = "saturation.u_max=25"
 
 
-def _in_pairs(fn, items) -> list:
-    """``fn`` over ``items``, two at a time: each kill is its own process over its own
-    directory, and the machine has two cores."""
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(fn, items))
+def _in_pairs(start, check, items) -> None:
+    """``check(item, start(item).wait())`` over ``items``, two children at a time: each kill
+    is its own process over its own directory, and the machine has two cores."""
+    items = list(items)
+    for i in range(0, len(items), 2):
+        started = [(k, start(k)) for k in items[i:i + 2]]
+        for k, child in started:
+            check(k, child.wait(300))
 
 
 def _kill_everywhere(args, out, tmp_path, good):
@@ -97,12 +115,12 @@ def _kill_everywhere(args, out, tmp_path, good):
     for c in copies:  # the good run, byte for byte (its sidecar stays behind)
         shutil.copytree(out, c, symlinks=True)
 
-    def kill(k):
-        p = _run([*args, f"out_dir={copies[k - 1]}"], STPPC_FAULT=f"kill@{k}")
+    def killed(k, p):
         assert p.returncode == -signal.SIGKILL, (k, points[k - 1], p.stdout + p.stderr)
         assert _state(copies[k - 1]) == good, f"after a kill at {points[k - 1]}"
 
-    _in_pairs(kill, range(1, len(points) + 1))
+    _in_pairs(lambda k: _start([*args, f"out_dir={copies[k - 1]}"], STPPC_FAULT=f"kill@{k}"),
+              killed, range(1, len(points) + 1))
     return points, copies
 
 
@@ -111,7 +129,7 @@ def test_kill_at_every_write_point_keeps_the_old_run_and_resumes_identically(sta
                                                                              tmp_path):
     args = LEAF_STAGES[stage]
     ref = tmp_path / "ref"
-    assert _run([*args, f"out_dir={ref}"]).returncode == 0
+    assert _process([*args, f"out_dir={ref}"]).returncode == 0  # a real process
     out = tmp_path / "out"
     assert _run([*args, OTHER, f"out_dir={out}"]).returncode == 0  # a good run, other config
     good = _state(out)
@@ -153,26 +171,30 @@ def test_sweep_job_killed_at_every_write_point_resumes_identically(tmp_path):
             ("hydra.job.config.override_dirname.exclude_keys=[out_dir,force,solver.t_end,"
              "solver.sample_dt]")]
     ref = tmp_path / "ref"
-    assert _run([*args, f"hydra.sweep.dir={ref}"]).returncode == 0
+    assert _process([*args, f"hydra.sweep.dir={ref}"]).returncode == 0  # a real process
     log = tmp_path / "points.log"
     assert _run([*args, f"hydra.sweep.dir={tmp_path / 'count'}"],
                 STPPC_FAULT_LOG=str(log)).returncode == 0
     n = len(log.read_text().splitlines())
     assert n >= 5
-    def kill_and_resume(k):  # each kill point on a fresh sweep, then resumed
-        sweep = tmp_path / f"sweep{k}"
-        p = _run([*args, f"hydra.sweep.dir={sweep}"], STPPC_FAULT=f"kill@{k}")
+    def job(k):
+        return tmp_path / f"sweep{k}" / "aux=off"
+
+    def killed(k, p):  # each kill point on a fresh sweep
         assert p.returncode == -signal.SIGKILL, (k, p.stdout + p.stderr)
-        job = sweep / "aux=off"
-        if (job / tracking.RECORD_NAME).is_file():
-            assert store.verify(job) == []
-        p = _run([*args, f"hydra.sweep.dir={sweep}"])
+        if (job(k) / tracking.RECORD_NAME).is_file():
+            assert store.verify(job(k)) == []
+
+    def resumed(k, p):
         assert p.returncode == 0, p.stdout + p.stderr
-        assert _state(job) == _state(ref / "aux=off"), k
-        assert io.read_parquet(sweep / "ablation_summary.parquet").equals(
+        assert _state(job(k)) == _state(ref / "aux=off"), k
+        assert io.read_parquet(job(k).parent / "ablation_summary.parquet").equals(
             io.read_parquet(ref / "ablation_summary.parquet"))
 
-    _in_pairs(kill_and_resume, range(1, n + 1))
+    points = range(1, n + 1)
+    _in_pairs(lambda k: _start([*args, f"hydra.sweep.dir={job(k).parent}"],
+                               STPPC_FAULT=f"kill@{k}"), killed, points)
+    _in_pairs(lambda k: _start([*args, f"hydra.sweep.dir={job(k).parent}"]), resumed, points)
 
 
 def _forked(fn, fault: str | None) -> int:
@@ -222,7 +244,8 @@ def test_figures_killed_at_every_write_point_never_leave_a_mixed_directory(tmp_p
 
 def test_report_killed_between_its_two_files_is_recomputed_not_reused(tmp_path):
     """The report's HTML and its record are two files: after a kill at either write, the
-    record never vouches for HTML built from other inputs, and the next run recomputes."""
+    record never vouches for HTML built from other inputs, and the next run recomputes. The
+    report runs are real processes (each starts a notebook kernel)."""
     results = tmp_path / "results"
     assert _run([*LEAF_STAGES["simulate"], f"out_dir={results / 'simulate'}"]).returncode == 0
     notes = tmp_path / "notes.md"
@@ -230,34 +253,29 @@ def test_report_killed_between_its_two_files_is_recomputed_not_reused(tmp_path):
     html = tmp_path / "build" / "report.html"
     rep = ["pipelines.report", f"results={results}", f"figures={tmp_path / 'nofigs'}",
            f"reconstruction={notes}", f"out={html}"]
-    assert _run(rep).returncode == 0
+    assert _process(rep).returncode == 0
     old = io.read_json(html.with_suffix(".json"))
     notes.write_text("# notes\n\nsecond\n")  # an input changes: the report is stale
-    points = _write_points(rep, tmp_path)  # rewrites the report: put the stale one back
+    points = _write_points(rep, tmp_path, run=_process)  # rewrites the report: put the stale one back
     at_html = next(i for i, p in enumerate(points, 1) if p.endswith("report.html"))
     notes.write_text("# notes\n\nfirst\n")
-    assert _run(rep).returncode == 0
+    assert _process(rep).returncode == 0
     notes.write_text("# notes\n\nsecond\n")
     old = io.read_json(html.with_suffix(".json"))
     for k in range(1, len(points) + 1):
-        p = _run(rep, STPPC_FAULT=f"kill@{k}")
+        p = _process(rep, STPPC_FAULT=f"kill@{k}")
         assert p.returncode == -signal.SIGKILL
         rec = io.read_json(html.with_suffix(".json"))
         assert rec["key"] == old["key"]  # the new record was not written
         matches = rec["files"]["report.html"]["sha256"] == store.file_sha256(html)
         assert matches == (k <= at_html), k  # once the HTML is replaced, the old record fails
-    p = _run(rep)
+    p = _process(rep)
     assert p.returncode == 0 and "reused" not in p.stdout, p.stdout + p.stderr
     assert store.verify(tmp_path / "build", strict=False, record_name="report.json") == []
-    assert "second" in html.read_text() and _run(rep).stdout.count("reused") == 1
+    assert "second" in html.read_text() and _process(rep).stdout.count("reused") == 1
 
 
 # ------------------------------------------------------------------ concurrent writers
-def _start(args, **env):
-    return subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_env(**env))
-
-
 def _wait_for_holder(target, name=store.LOCK_NAME, timeout=120):
     import time
 
@@ -269,24 +287,51 @@ def _wait_for_holder(target, name=store.LOCK_NAME, timeout=120):
     raise AssertionError(f"nobody took the lock of {target}")
 
 
+def _wait_for_text(child, text, timeout=120):
+    """Until ``child`` (:func:`start_cli`) has written ``text`` to its stderr."""
+    import time
+
+    t0 = time.monotonic()
+    while text not in child.stderr_text():
+        assert child.poll() is None, f"ended before it said {text!r}"
+        assert time.monotonic() - t0 < timeout, f"never said {text!r}"
+        time.sleep(0.05)
+
+
+def _hold(args, target, name=store.LOCK_NAME, **env):
+    """A writer of ``args`` stopped (SIGSTOP) while it holds the lock of ``target``, at its
+    first write point: it holds the lock as long as the test needs, however loaded the
+    machine, and finishes after SIGCONT. Returns it and its lock line."""
+    first = _start(args, STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="2", **env)
+    held = _wait_for_holder(target, name)
+    os.kill(first.pid, signal.SIGSTOP)
+    return first, held
+
+
+def _release(first):
+    os.kill(first.pid, signal.SIGCONT)
+    p = first.wait(300)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
 def test_second_writer_with_another_config_stops_naming_the_holder_same_config_reuses(
         tmp_path):
     out = tmp_path / "run"
     args = ["pipelines.simulate", *SHORT, f"out_dir={out}"]
-    first = _start(args, STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="15")  # outlasts the two runs below on a loaded machine
+    first, held = _hold(args, out)
     try:
-        held = _wait_for_holder(out)
         assert held.pid == first.pid
         other = _run([*args, OTHER])
         assert other.returncode == 3, other.stdout + other.stderr
         (line,) = other.stderr.strip().splitlines()
         assert f"being written by pid {first.pid} on " in line and "config hash" in line
         assert held.config_hash[:12] in line and "since" in line
-        same = _run(args)  # waits for the first writer, then reuses its run
-        assert same.returncode == 0 and "(reused)" in same.stdout, same.stdout + same.stderr
-        assert "waiting" in same.stderr
+        same = _start(args)  # waits for the first writer, then reuses its run
+        _wait_for_text(same, "waiting")
     finally:
-        assert first.wait(timeout=300) == 0, first.communicate()
+        _release(first)
+    same = same.wait(300)
+    assert same.returncode == 0 and "(reused)" in same.stdout, same.stdout + same.stderr
     rec = tracking.load_record(out)
     assert rec["pid"] == first.pid and store.verify(out) == []
 
@@ -296,8 +341,8 @@ def test_stale_lock_of_a_killed_writer_is_taken_over(tmp_path):
     args = ["pipelines.simulate", *SHORT, f"out_dir={out}"]
     first = _start([*args, OTHER], STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="60")
     _wait_for_holder(out)
-    first.send_signal(signal.SIGKILL)
-    first.wait(timeout=60)
+    os.kill(first.pid, signal.SIGKILL)
+    first.wait(60)
     p = _run(args)
     assert p.returncode == 0, p.stdout + p.stderr
     assert store.verify(out) == [] and store.holder(out) is None
@@ -309,16 +354,15 @@ def test_second_sweep_into_a_busy_sweep_directory_stops_and_loses_nothing(tmp_pa
          f"hydra.sweep.dir={sweep}"]
     b = ["pipelines.simulate", "-m", "saturation.u_max=25,30", *SHORT,
          f"hydra.sweep.dir={sweep}"]
-    first = _start(a, STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="6")
+    first, held = _hold(a, sweep, store.SWEEP_LOCK_NAME)
     try:
-        held = _wait_for_holder(sweep, store.SWEEP_LOCK_NAME)
         assert held.pid == first.pid
         second = _run(b)
         assert second.returncode == 3, second.stdout + second.stderr
         assert f"being written by pid {first.pid}" in second.stderr
         assert len(second.stderr.strip().splitlines()) == 1
     finally:
-        assert first.wait(timeout=300) == 0, first.communicate()
+        _release(first)
     from stppc.store import catalog
 
     cat = catalog.load(sweep / "catalog.parquet")
@@ -356,14 +400,13 @@ def test_reproduce_stops_at_a_stage_held_by_another_writer(tmp_path):
     there (exit 3, the holder named); the stages after it, which would read its results, are
     not run and write nothing."""
     results, build = tmp_path / "results", tmp_path / "build"
-    holder = _start(["pipelines.simulate", *SHORT, OTHER, f"out_dir={results / 'simulate'}"],
-                    STPPC_FAULT="sleep@1", STPPC_FAULT_SLEEP="8")
+    holder, _ = _hold(["pipelines.simulate", *SHORT, OTHER, f"out_dir={results / 'simulate'}"],
+                      results / "simulate")
     try:
-        _wait_for_holder(results / "simulate")
         p = _run(["pipelines.reproduce", "--results", str(results), "--build", str(build),
                   "--only", "simulate,compare", *SHORT])
     finally:
-        assert holder.wait(timeout=300) == 0, holder.communicate()
+        _release(holder)
     assert p.returncode == 3, p.stdout + p.stderr
     assert f"being written by pid {holder.pid}" in p.stdout
     assert "not run after it: compare" in p.stdout
