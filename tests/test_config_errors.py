@@ -3,7 +3,9 @@ YAML in conf/, a ``+key`` typo, and the values the builder now refuses. Each sto
 status 2 and one line on stderr naming the file or key and the value, and writes nothing; with
 ``HYDRA_FULL_ERROR=1`` set by the user the traceback still shows.
 
-Config-file errors are tested on a copy of conf/ (``-cp``, Hydra's ``--config-path``)."""
+Config-file errors are tested on a copy of conf/ (``-cp``, Hydra's ``--config-path``). The
+command lines run in forked children of the test process (:func:`tests.stage_configs.run_cli`,
+no interpreter start-up per case); the one with ``HYDRA_FULL_ERROR=1`` is a real process."""
 
 import os
 import shutil
@@ -12,6 +14,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from tests.stage_configs import run_cli
 
 pytestmark = [pytest.mark.cli]
 
@@ -28,6 +32,8 @@ def _env(full_error=False):
 
 
 def _run(cwd: Path, *args, module="pipelines.simulate", full_error=False):
+    if not full_error:
+        return run_cli(module, *args, cwd=cwd, env=_env(), timeout=300)
     return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, capture_output=True,
                           text=True, env=_env(full_error), timeout=300, check=False)
 

@@ -1,7 +1,10 @@
 """SIGINT and SIGTERM in every stage and in a writer waiting on the lock: one line naming the
 stage and what was kept, exit status 130 / 143, no child process left, no staging left, the
-last good run byte-identical. Real subprocesses, stopped at a write point that sleeps
-(``STPPC_FAULT=sleep@K``, logged by ``STPPC_FAULT_LOG``) or while they wait."""
+last good run byte-identical. Processes of their own, stopped at a write point that sleeps
+(``STPPC_FAULT=sleep@K``, logged by ``STPPC_FAULT_LOG``) or while they wait: forked children
+of the test process in sessions of their own (:func:`tests.stage_configs.start_cli`: the
+command line's own path without an interpreter start-up), and real processes where the
+start-up, a joblib pool or a notebook kernel is part of the case."""
 
 import os
 import shutil
@@ -14,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from stppc.store import commit as store
+from tests.stage_configs import start_cli
 
 pytestmark = [pytest.mark.cli, pytest.mark.faults]
 
@@ -30,13 +34,19 @@ def _env(**extra):
     return env
 
 
-def _start(args, tmp_path, fault=None, cwd=ROOT, **env):
+def _start(args, tmp_path, fault=None, cwd=ROOT, real=False, **env):
     """Start ``python -m args`` with SIGINT at its default (a background shell ignores it),
-    in a session of its own (for a process-group Ctrl-C)."""
+    in a session of its own (for a process-group Ctrl-C): a forked child, or a ``real``
+    process."""
     log = tmp_path / f"faults-{time.monotonic_ns()}.log"
     extra = {"STPPC_FAULT_LOG": log, **env}
     if fault:
         extra.update(STPPC_FAULT=fault, STPPC_FAULT_SLEEP=120)
+    if not real:
+        p = start_cli(*args, cwd=cwd, env=_env(**extra), new_session=True,
+                      logs=(log.with_suffix(".out"), log.with_suffix(".err")))
+        p.fault_log = log
+        return p
     # its own session (signals reach only it); SIGINT at its default (a background job of a
     # shell would ignore it); the output files stay open as long as the process runs
     p = subprocess.Popen([sys.executable, "-m", *args], cwd=cwd, env=_env(**extra),
@@ -190,7 +200,7 @@ def test_compare_and_robustness_interrupted(good, tmp_path, stage, sig):
 
 @pytest.mark.timeout(400)
 def test_check_interrupted_writes_nothing(tmp_path):
-    p = _start(["pipelines.check", "solver.t_end=200"], tmp_path)  # computes for a while
+    p = _start(["pipelines.check", "solver.t_end=200"], tmp_path, real=True)  # computes a while
 
     def computing():  # past its imports (numba loaded): composing or computing
         try:
@@ -236,7 +246,8 @@ def test_a_writer_waiting_on_the_lock_stops_in_one_line(good, tmp_path, sig):
 def test_joblib_sweep_interrupted_ends_every_worker(tmp_path, sig, group):
     sweep = tmp_path / "sweep"
     p = _start(["pipelines.ablate", "-m", "hydra/launcher=joblib", f"hydra.sweep.dir={sweep}",
-                "observer=on,off", "aux=on,off", *SHORT], tmp_path, "sleep@1:trajectories")
+                "observer=on,off", "aux=on,off", *SHORT], tmp_path, "sleep@1:trajectories",
+               real=True)
     _at_point(p, 1, "trajectories")
     assert len(_tree(p.pid)) >= 2  # the loky workers
     _, err, alive = _stop(p, sig, group=group)
@@ -283,7 +294,7 @@ def test_report_interrupted_ends_its_kernel(good, tmp_path):
                            "figures", *SHORT, "figures:formats=[png]"]) == 0
     out = build / "report.html"
     p = _start(["pipelines.report", f"results={good}", f"figures={build / 'figures'}",
-                f"out={out}"], tmp_path)
+                f"out={out}"], tmp_path, real=True)
 
     def kernel():
         for k in _tree(p.pid):
@@ -343,7 +354,7 @@ def test_a_second_signal_during_the_cleanup_changes_nothing(good, tmp_path):
 @pytest.mark.timeout(300)
 def test_interrupted_outside_the_repository_and_before_any_stage(tmp_path):
     p = _start(["pipelines.simulate", f"out_dir={tmp_path / 'x'}", *SHORT], tmp_path, cwd=tmp_path,
-               PYTHONPATH=str(ROOT))
+               real=True, PYTHONPATH=str(ROOT))
     time.sleep(0.5)  # still importing or composing: nothing written
     _, err, _ = _stop(p, signal.SIGTERM)
     assert p.returncode in (143, -signal.SIGTERM)  # before Python set up its handler: killed

@@ -4,7 +4,9 @@ robustness design, figures, report); then, at random (seeded, the seed printed),
 of one stage of the first set is swapped for the same table of the other config and every
 reader runs: the figures stage, the report stage, ``stppc.store.runs show/list/compare`` and
 ``stppc.store.catalog``. None may exit 0 with the swapped data shown as valid. Picks repeat within
-a time budget."""
+a time budget. The two sets are built by real processes, at the same time; the readers run
+through their command lines in forked children of the test process
+(:func:`tests.stage_configs.start_cli`), which spares each an interpreter start-up."""
 
 import json
 import os
@@ -17,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.stage_configs import run_cli
+
 pytestmark = [pytest.mark.faults, pytest.mark.slow, pytest.mark.cli]
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -25,27 +29,34 @@ SHORT = ["solver.t_end=2", "compare:variants=false", "compare:designs=false",
          "robustness:robustness.calibration.maxiter=1", "figures:formats=[png]",
          "figures:dpi=150"]
 OTHER = "saturation.u_max=25"
-#: Time spent on random picks (s), after the sets are built.
-BUDGET_S = float(os.environ.get("STPPC_SWAP_BUDGET_S", "120"))
+#: Time spent on random picks (s), after the sets are built (each pick runs every reader).
+BUDGET_S = float(os.environ.get("STPPC_SWAP_BUDGET_S", "60"))
 
 
 def _py(*args, timeout=600):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout, env={**os.environ, "PYTHONHASHSEED": "0"},
-                          check=False)
+    """A reader's command line (``-m module args...``), in a forked child."""
+    assert args[0] == "-m", args
+    return run_cli(*args[1:], timeout=timeout)
 
 
-def _build(where: Path, extra=()) -> Path:
-    p = _py("-m", "pipelines.reproduce", "--results", str(where / "results"),
-            "--build", str(where / "build"), *SHORT, *extra, "--replace", timeout=1500)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    return where
+def _build(where: Path, extra=()) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "pipelines.reproduce", "--results",
+                             str(where / "results"), "--build", str(where / "build"), *SHORT,
+                             *extra, "--replace"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONHASHSEED": "0"})
 
 
 @pytest.fixture(scope="module")
 def sets(tmp_path_factory):
+    """The two result sets, built at the same time by ``python -m pipelines.reproduce``."""
     base = tmp_path_factory.mktemp("swap")
-    return _build(base / "a"), _build(base / "b", [OTHER])
+    builds = {where: _build(where, extra) for where, extra in ((base / "a", ()),
+                                                               (base / "b", [OTHER]))}
+    for p in builds.values():
+        out = p.communicate(timeout=1500)[0]
+        assert p.returncode == 0, out[-6000:]
+    return tuple(builds)
 
 
 def _tables(results: Path) -> list[str]:

@@ -1,4 +1,6 @@
-"""The simulate stage as a user runs it: output files, run record, and bad input at the CLI."""
+"""The simulate stage as a user runs it: output files, run record, and bad input at the CLI
+(the bad input in forked children of the test process, :func:`tests.stage_configs.run_cli`;
+the runs that write as real processes)."""
 
 import json
 import os
@@ -8,6 +10,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+
+from tests.stage_configs import run_cli
 
 pytestmark = [pytest.mark.cli]
 
@@ -58,7 +62,7 @@ def test_simulate_aux_off_is_singular(tmp_path):
 ])
 def test_bad_input_exits_nonzero_and_writes_nothing(tmp_path, override, named):
     out = tmp_path / "never"
-    p = _run([f"out_dir={out}", override], tmp_path)
+    p = run_cli("pipelines.simulate", f"out_dir={out}", override, timeout=600)
     assert p.returncode == 2
     lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and named in lines[0], p.stderr

@@ -1,7 +1,9 @@
 """The run store's cases as users meet them on the command line: a failure or oversized
 request into a folder holding a good run, bad output paths, the results path of
 ``make reproduce`` being a file, and no stray Hydra folder when ``out_dir`` is given. Each
-ends with one line, a non-zero exit and the good run untouched."""
+ends with one line, a non-zero exit and the good run untouched. The command lines run in
+forked children of the test process (:func:`tests.stage_configs.run_cli`); the good run, the
+explicit ``out_dir`` and the full traceback are real processes."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import pytest
 
 from stppc.store import commit as store
 from stppc.store import io
+from tests.stage_configs import run_cli
 
 pytestmark = [pytest.mark.cli, pytest.mark.faults]
 
@@ -21,12 +24,15 @@ ROOT = Path(__file__).resolve().parent.parent
 SHORT = ["solver.t_end=1", "solver.sample_dt=0.01"]
 
 
-def _run(args, cwd=ROOT, **env):
+def _run(args, cwd=ROOT, real=False, **env):
+    """``python -m args`` in ``cwd``: a forked child, or a ``real`` process."""
     e = {k: v for k, v in os.environ.items()
          if k not in ("HYDRA_FULL_ERROR", "STPPC_FAULT", "CI")}
     e.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))
     e["PYTHONPATH"] = str(ROOT)
     e.update(env)
+    if not real:
+        return run_cli(*args, cwd=cwd, env=e, timeout=300)
     return subprocess.run([sys.executable, "-m", *args], cwd=cwd, capture_output=True,
                           text=True, env=e, timeout=300, check=False)
 
@@ -34,7 +40,7 @@ def _run(args, cwd=ROOT, **env):
 @pytest.fixture(scope="module")
 def good(tmp_path_factory):
     out = tmp_path_factory.mktemp("good") / "run"
-    p = _run(["pipelines.simulate", *SHORT, f"out_dir={out}"])
+    p = _run(["pipelines.simulate", *SHORT, f"out_dir={out}"], real=True)
     assert p.returncode == 0, p.stderr
     return out, {q.name: q.read_bytes() for q in out.iterdir()}
 
@@ -75,7 +81,7 @@ def test_unexpected_failure_into_a_good_run_keeps_it_and_exits_with_one_line(goo
 def test_full_traceback_on_request(good):
     out, _ = good
     p = _run(["pipelines.simulate", *SHORT, "saturation.u_max=26", f"out_dir={out}"],
-             STPPC_FAULT="enospc@1", HYDRA_FULL_ERROR="1")
+             real=True, STPPC_FAULT="enospc@1", HYDRA_FULL_ERROR="1")
     assert p.returncode != 0 and "Traceback" in p.stderr
 
 
@@ -100,7 +106,8 @@ def test_bad_output_location_is_one_line_naming_out_dir(tmp_path, value, why):
 
 
 def test_explicit_out_dir_leaves_no_empty_hydra_folder(tmp_path):
-    p = _run(["pipelines.simulate", *SHORT, f"out_dir={tmp_path / 'run'}"], cwd=tmp_path)
+    p = _run(["pipelines.simulate", *SHORT, f"out_dir={tmp_path / 'run'}"], cwd=tmp_path,
+             real=True)
     assert p.returncode == 0, p.stderr
     assert not (tmp_path / "outputs").exists()
     assert store.verify(tmp_path / "run") == []
