@@ -32,6 +32,21 @@ def pytest_configure(config):
         del os.environ["NUMBA_THREADING_LAYER"]
 
 
+#: The files that take longest (tens of seconds to minutes each), longest first: they start
+#: first, so that with ``--dist loadfile`` the short files fill the gaps at the end instead of
+#: one long file running alone on one worker after the other has finished.
+LONGEST_FIRST = ("test_readme.py", "test_store_faults.py", "test_reader_swap.py",
+                 "test_launchers.py", "test_reproduce.py", "test_interrupt.py",
+                 "test_ablation.py", "test_gate.py", "test_reliability.py", "test_report.py",
+                 "test_config_key.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Put the files of :data:`LONGEST_FIRST` first (the order within a file is kept)."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.fixture(scope="session")
 def paper_cfg():
     return compose_plain()
