@@ -3,24 +3,48 @@ import os
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".numba_cache"))
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
 
 
-def compose_plain(overrides=()):
-    """Compose the project config like the entry points do and return a plain dict."""
-    import pipelines.common  # noqa: F401  (registers the schema)
+def compose_plain(overrides=(), name="config"):
+    """``conf/<name>.yaml`` with ``overrides`` as the plain dict a stage gets, ``out_dir``
+    None, not validated (tests build bad problems from it):
+    :func:`stppc.config.loader.load`, the library's one compose path."""
+    from stppc.config import loader
 
-    with initialize_config_dir(version_base="1.3", config_dir=CONF):
-        cfg = compose(config_name="config", overrides=list(overrides))
-    d = OmegaConf.to_container(cfg, resolve=False)
-    d.pop("hydra", None)
-    d["out_dir"] = None
-    return d
+    return loader.load(overrides, name, validate=False)
+
+
+def pytest_configure(config):
+    """The test processes run numba's parallel kernels on its own thread pool (workqueue),
+    not on GNU OpenMP: a child forked from a process that has used OpenMP aborts when it uses
+    it too, and :func:`tests.stage_configs.start_cli` forks children that simulate. The
+    processes the tests start choose their threading layer as the users' do."""
+    os.environ["NUMBA_THREADING_LAYER"] = "workqueue"
+    try:
+        import numba
+
+        numba.get_num_threads()  # starts the pool: the layer is fixed from here on
+    finally:
+        del os.environ["NUMBA_THREADING_LAYER"]
+
+
+#: The files that take longest (tens of seconds to minutes each), longest first: they start
+#: first, so that with ``--dist loadfile`` the short files fill the gaps at the end instead of
+#: one long file running alone on one worker after the other has finished.
+LONGEST_FIRST = ("test_readme.py", "test_store_faults.py", "test_reader_swap.py",
+                 "test_launchers.py", "test_reproduce.py", "test_interrupt.py",
+                 "test_ablation.py", "test_gate.py", "test_reliability.py", "test_report.py",
+                 "test_config_key.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Put the files of :data:`LONGEST_FIRST` first (the order within a file is kept)."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture(scope="session")
