@@ -24,10 +24,22 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, ROOT, SWEEP_SET_ENV, cli, guarded, path_override, run_stage
+from pipelines.common import (
+    CONF_DIR,
+    ROOT,
+    SWEEP_SET_ENV,
+    cli,
+    guarded,
+    path_override,
+    register_configs,
+    run_stage,
+)
 from stppc.analysis import ablation
+from stppc.config import loader
 from stppc.config.scenario import build_problem
 from stppc.store import tracking
+
+register_configs(loader.schemas_of("ablate"))
 
 NON_SWEEP_KEYS = ("out_dir", "force")
 

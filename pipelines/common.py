@@ -16,25 +16,32 @@ Every entry point ends with ``cli(main)``::
 from __future__ import annotations
 
 import functools
+import hashlib
+import inspect
+import json
 import os
 import re
 import shutil
 import signal
 import sys
 import threading
+import time
 import warnings
 from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from stppc.config import loader
+from stppc.engine import progress
 from stppc.errors import ConfigError
-from stppc.store import tracking
+from stppc.store import commit as store
+from stppc.store import io, tracking
 from stppc.store.commit import RunBusy, process_alive
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -71,19 +78,20 @@ warnings.filterwarnings("ignore", category=UserWarning,
 
 def register_configs(names=("stppc_schema",)) -> None:
     """Register the structured-config schemas ``names`` and the ``${stppc_root:}`` resolver
-    with Hydra (:func:`stppc.config.loader.register`, the one place that does)."""
+    with Hydra (:func:`stppc.config.loader.register`, the one place that does). Each entry
+    point registers the schemas its config needs (:func:`stppc.config.loader.schemas_of`):
+    the simulation schema loads numba (the designs), which the figures and report stages do
+    not need."""
     loader.register(names)
 
 
-register_configs()
+register_configs(())  # the resolver only
 
 
 def plain(cfg: DictConfig) -> dict:
     """Resolved config as a plain dict, without the ``hydra`` node (:func:`stppc.config.loader.plain`:
     undeclared ``+key`` additions and values that do not resolve are bad input)."""
-    from stppc.config import loader as config
-
-    return config.plain(cfg)
+    return loader.plain(cfg)
 
 
 def overrides() -> list[str]:
@@ -137,9 +145,6 @@ def sweep_identity(config: DictConfig) -> str:
     :data:`SWEEP_SET_ENV` (several multiruns of one driver). Two launches with the same
     identity are the same sweep: the second waits and reuses; another identity is refused
     while the first runs, and later finds the first moved aside (:class:`SweepTracking`)."""
-    import hashlib
-    import json
-
     if os.environ.get(SWEEP_SET_ENV):
         return hashlib.sha256(f"set:{os.environ[SWEEP_SET_ENV]}".encode()).hexdigest()
     ident = {"job": OmegaConf.select(config, "hydra.job.name", default=None),
@@ -158,6 +163,7 @@ def sweep_size(config: DictConfig) -> int | None:
             "BasicSweeper"):
         return None
     try:
+        # deferred: Hydra only inside a running Hydra app
         from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
         from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -200,9 +206,8 @@ class SweepTracking(Callback):
         return {**self.__dict__, "_poller": None, "_lock": None}
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        from stppc.engine import progress
+        # deferred: the catalog loads pandas; only a sweep's summary needs it
         from stppc.store import catalog
-        from stppc.store import commit as store
 
         sweep_dir = Path(str(config.hydra.sweep.dir))
         self._identity = ident = sweep_identity(config)
@@ -262,6 +267,7 @@ class SweepTracking(Callback):
                 self._lock = None
 
     def _write_summary(self, config: DictConfig, failed: bool) -> None:
+        # deferred: the catalog loads pandas; only a sweep's summary needs it
         from stppc.store import catalog
 
         if not self.catalog:
@@ -280,9 +286,6 @@ class SweepTracking(Callback):
 
 
 def _read_mark(sweep_dir: Path) -> dict | None:
-    import json
-
-    from stppc.store import commit as store
 
     try:
         mark = json.loads((store.sidecar(sweep_dir) / SWEEP_MARK).read_text())
@@ -293,8 +296,6 @@ def _read_mark(sweep_dir: Path) -> dict | None:
 
 def _mark_sweep(sweep_dir: Path, identity: str | None, job: str, state: str) -> None:
     """Write the sweep directory's :data:`SWEEP_MARK` (atomically)."""
-    from stppc.store import commit as store
-    from stppc.store import io, tracking
 
     try:
         io.write_json({"identity": identity, "job": job, "state": state,
@@ -311,9 +312,6 @@ _SWEEP_FILES = ("multirun.yaml", "catalog.parquet", ".submitit", "run.json",
 def _sweep_entries(sweep_dir: Path) -> tuple[list[Path], list[str], set]:
     """(entries, names of files the store did not write, sweep identities of the job
     records) of a sweep directory."""
-    from stppc.store import commit as store
-    from stppc.store import tracking
-
     entries, foreign, idents = [], [], set()
     if not sweep_dir.is_dir():
         return entries, foreign, idents
@@ -340,9 +338,6 @@ def claim_sweep_dir(sweep_dir, identity: str, job: str) -> list[str]:
     sweep's in the catalog or a summary. Raises :class:`ConfigError` naming
     ``hydra.sweep.dir`` for an unfinished sweep of another identity (its driver was killed:
     rerun it to finish it) and for files the store did not write."""
-    from stppc.store import commit as store
-    from stppc.store import tracking
-
     sweep_dir = Path(sweep_dir)
     held = tracking.read_record_quietly(sweep_dir)
     if held is not None and "children" not in held and "sweeps" not in held:
@@ -591,7 +586,7 @@ def _config_file_error(exc: BaseException, args) -> str | None:
     """One line for an error in a config file itself (not the command line): a YAML syntax
     error (file, line, column) or a value the schema refuses, which Hydra reports as ``In
     'controller/stppc': ValidationError raised while composing config`` (file, key, value)."""
-    import yaml
+    # deferred: Hydra only inside a running Hydra app
     from hydra.errors import ConfigCompositionException
 
     if isinstance(exc, yaml.MarkedYAMLError):
@@ -625,11 +620,14 @@ def command_line_error(exc: BaseException, args) -> str | None:
     (malformed override, unknown group option, value of the wrong type, unknown key) or while
     reading a config file (invalid YAML: file and line; a value the schema refuses: file, key
     and value), or None when ``exc`` is something else."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra.errors import (
         ConfigCompositionException,
         MissingConfigException,
         OverrideParseException,
     )
+
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf.errors import OmegaConfBaseException
 
     if not _STARTED[0] and (msg := _config_file_error(exc, args)) is not None:
@@ -669,8 +667,6 @@ def cli(main) -> None:
     (:func:`interrupted_line`: ``simulate: interrupted; the last good run in X is kept``),
     exit status 130 or 143, child processes ended (:func:`end_children`) and staging removed;
     a child process of another stage (:data:`NESTED_MARK`) leaves the line to its parent."""
-    import inspect
-
     stage = Path(inspect.getfile(inspect.unwrap(main))).stem
     _WRITING.clear()
     with nested_children() as nested, interruptible(final=True):
@@ -774,6 +770,7 @@ def descendants(pid: int | None = None) -> list[int]:
     psutil when installed, else from ``/proc`` (empty where neither is available)."""
     pid = os.getpid() if pid is None else pid
     try:
+        # deferred: only for process bookkeeping
         import psutil
 
         try:
@@ -826,8 +823,6 @@ def end_children(grace_s: float = CHILD_GRACE_S) -> list[int]:
     so that a worker of a child that ends first is not missed), up to ``grace_s`` seconds to
     end (the stage processes among them remove their staging), then SIGKILL. Returns the
     pids that had to be killed."""
-    import time
-
     kids = [p for p in descendants() if not _resource_tracker(p)]
     for pid in kids:
         try:
@@ -908,8 +903,6 @@ def writing(stage: str, target, kind: str = "run") -> None:
 def kept_text(target: Path | None, kind: str = "run") -> str:
     """What an interrupted stage left at ``target``: the last good run kept, the finished
     jobs of a sweep kept, or nothing written."""
-    from stppc.store import commit as store
-
     if target is None:
         return "nothing was written"
     if kind == "report":
@@ -997,6 +990,7 @@ def path_override(key: str, value) -> str:
 def _reads_back(key: str, value: str) -> bool | None:
     """Whether Hydra's override grammar reads ``key=value`` back as the string ``value``
     (None: it cannot parse it at all)."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     try:

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from pipelines.common import CONF_DIR, plain
+from stppc.config import loader
 from stppc.store.commit import robustness_run
 from stppc.store.tracking import NON_SEMANTIC_KEYS, semantic_overrides
 
@@ -92,7 +93,6 @@ def hydra_session():
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-
     for stage in ("compare", "robustness"):  # their modules register their schemas
         if _stage_present(stage):
             __import__(f"pipelines.{stage}")
@@ -110,11 +110,11 @@ def reference_config(stage: str, driver_defaults=None) -> dict:
     # deferred: Hydra only inside a running Hydra app
     from hydra import compose
 
-
     defaults = DRIVER_DEFAULTS.get(stage, ()) if driver_defaults is None else driver_defaults
     extra = ["out_dir=reference"] if stage in SIM_STAGES else []
     key = (stage, tuple(defaults))
     if key not in _REFERENCE:  # the same in every call of one process: composed once
+        loader.register(loader.schemas_of(CONFIG_NAME[stage]))
         _REFERENCE[key] = plain(compose(config_name=CONFIG_NAME[stage],
                                         overrides=[*defaults, *extra]))
     return copy.deepcopy(_REFERENCE[key])

@@ -60,6 +60,7 @@ from pipelines.common import (
     nested_children,
     plain,
     quote_path_overrides,
+    register_configs,
 )
 from pipelines.figures import figures_stage, validate
 from pipelines.provenance import (  # noqa: F401  (the driver's names, re-exported)
@@ -89,6 +90,7 @@ from pipelines.provenance import (  # noqa: F401  (the driver's names, re-export
 )
 from pipelines.report import report_stage
 from pipelines.report import validate as validate_report
+from stppc.config import loader
 from stppc.errors import ConfigError
 from stppc.store import tracking
 from stppc.store.commit import RunBusy, RunDamaged
@@ -181,7 +183,7 @@ class Context:
         # deferred: Hydra only inside a running Hydra app
         from hydra import compose
 
-
+        register_configs(loader.schemas_of(config_name))
         extra = ["force=true"] if self.force else []
         # the paths of a result set may hold any character (quoted for Hydra's grammar)
         return plain(compose(config_name=config_name,
@@ -408,7 +410,6 @@ def reproduce(ctx: Context, only=None) -> dict:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-
     outcomes = {}
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR, job_name="reproduce"):
         for k, stage in enumerate(STAGES, 1):
@@ -518,7 +519,6 @@ def bad_paths(ctx: Context, only=None) -> str | None:
     # deferred: Hydra only inside a running Hydra app
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
-
 
     for flag, path in (("--results", ctx.results), ("--build", ctx.build)):
         if problem := _not_a_directory(path):

@@ -11,9 +11,12 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from pipelines.common import CONF_DIR, cli, guarded, run_stage
+from pipelines.common import CONF_DIR, cli, guarded, register_configs, run_stage
+from stppc.config import loader
 from stppc.store import commit as store
 from stppc.store import tracking
+
+register_configs(loader.schemas_of("config"))
 
 
 def simulate(cfg: dict, out_dir, overrides=None) -> dict:

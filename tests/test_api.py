@@ -143,8 +143,10 @@ def test_entry_points_load_stppc_before_numba(tmp_path):
 
 
 def test_rerun_of_a_finished_run_does_not_load_the_simulation_code(tmp_path):
-    """A finished run is found before numba, scipy and the kernels are imported: what makes a
-    rerun of a finished sweep cheap in every worker."""
+    """A finished run is found before the kernels and the stage's simulation code are
+    imported (nothing is compiled or loaded from numba's cache): what makes a rerun of a
+    finished sweep cheap in every worker. The numba library itself is loaded: the simulation
+    config's schema comes from the design registry, whose modules hold njit functions."""
     out = tmp_path / "run"
     args = [sys.executable, "-X", "importtime", "-m", "pipelines.simulate", f"out_dir={out}",
             "solver.t_end=1"]
@@ -157,5 +159,6 @@ def test_rerun_of_a_finished_run_does_not_load_the_simulation_code(tmp_path):
     assert again.returncode == 0 and "simulate: ok (reused)" in again.stdout, again.stdout
     loaded = {ln.split("|")[-1].strip() for ln in again.stderr.splitlines() if "|" in ln}
     assert "stppc.store.commit" in loaded and "stppc.store.io" in loaded  # the run was verified
-    assert not loaded & {"numba", "scipy", "stppc.stages.simulate", "stppc.engine.kernel"}, sorted(
-        loaded & {"numba", "scipy", "stppc.stages.simulate", "stppc.engine.kernel"})
+    engine = {"stppc.stages.simulate", "stppc.engine.kernel", "stppc.engine.simulate",
+              "stppc.config.scenario", "scipy.integrate"}
+    assert not loaded & engine, sorted(loaded & engine)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import ctypes
 import math
 import operator
 import os
@@ -47,10 +48,12 @@ import pandas as pd
 from numba import njit
 from numba.core.registry import CPUDispatcher
 
+from ..config import loader
 from ..config.scenario import Problem, build_problem
 from ..engine import kernel as engine
 from ..engine.layout import A_UMAX, G_C, NST, n_channels, n_states
-from ..engine.simulate import run_rk4
+from ..engine.simulate import run_rk4, run_solve_ivp
+from ..store import io
 
 __all__ = [
     "COLUMNS",
@@ -148,7 +151,6 @@ def _large_allocations_via_mmap(threshold: int = 1 << 16) -> bool:
     on free (a fixed threshold, no dynamic raise), so that the resident set follows the live
     arrays and :class:`PeakMemory` sees each case's own peak. False where unavailable."""
     try:
-        import ctypes
 
         libc = ctypes.CDLL("libc.so.6")
         m_trim_threshold, m_mmap_threshold = -1, -3
@@ -257,9 +259,8 @@ def batch_problem(p: Problem, batch: int, sample_dt: float, seed: int = 0) -> Pr
 # ----------------------------------------------------------------------------- cases
 def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
     """Paper run with RK4 against solve_ivp/LSODA on the same right-hand side."""
+    # deferred: scipy's submodule takes ~0.8 s to load; only this function needs it
     from scipy.integrate import solve_ivp
-
-    from ..engine.simulate import run_solve_ivp
 
     c = copy.deepcopy(cfg)
     c["solver"].update(t_end=sizes.paper_t_end, dt=1e-3, sample_dt=1e-3)
@@ -334,6 +335,7 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
 
 def bench_batch(ctx: dict, sizes: Sizes) -> list:
     """Runs per minute for each batch size and thread count."""
+    # deferred: numba takes ~1 s to load; only this function needs it
     import numba
 
     p, t_rk4 = ctx["problem"], ctx["t_rk4"]
@@ -745,6 +747,7 @@ def format_table(df: pd.DataFrame) -> str:
 def scaling_figure(df: pd.DataFrame):
     """Cost per agent-step against N and against n, and batch throughput against batch size
     (one line per thread count). Returns a matplotlib Figure; writes nothing."""
+    # deferred: matplotlib takes ~2 s to load; only drawing needs it
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(12, 3.8), layout="constrained")
@@ -779,14 +782,12 @@ def scaling_figure(df: pd.DataFrame):
 def _paper_config() -> dict:
     """The resolved paper config, composed from conf/ like the entry points do
     (:func:`stppc.config.loader.load`, which imports Hydra only when the bench runs)."""
-    from ..config import loader
 
     return loader.load(name="config", validate=False)
 
 
 def main(argv=None) -> int:
     """``make bench``: run the benchmarks, write ``results/bench.parquet``; the exit status."""
-    from ..store import io
 
     ap = argparse.ArgumentParser(prog="python -m stppc.analysis.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="results/bench.parquet")

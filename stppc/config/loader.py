@@ -27,8 +27,11 @@ import importlib
 import re
 from pathlib import Path
 
+import yaml
+
 from .. import ROOT
 from ..errors import ConfigError
+from .schema import UNTYPED_STAGE_SCHEMAS, check_closed
 
 __all__ = [
     "CONF_DIR",
@@ -59,8 +62,6 @@ UNTYPED = ("figures", "report")
 def schemas_of(name: str, conf_dir: Path = CONF_DIR, _seen=None) -> list[str]:
     """Names of the schemas (:data:`SCHEMAS`) that ``conf/<name>.yaml`` needs, following the
     primary configs its defaults list includes (``check`` -> ``compare``)."""
-    import yaml
-
     seen = set() if _seen is None else _seen
     if name in seen:
         return []
@@ -85,6 +86,7 @@ def register(names=tuple(SCHEMAS)) -> None:
     resolver (the repository root; the launcher configs put numba's cache there). Idempotent.
     The compare and robustness schemas live in modules that load numba; they are imported
     only when asked for."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
 
@@ -115,10 +117,9 @@ def plain(cfg, schema=None) -> dict:
     ConfigError
         Naming the key and its value.
     """
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
-
-    from .schema import check_closed
 
     check_closed(cfg, schema)
     try:
@@ -133,6 +134,7 @@ def plain(cfg, schema=None) -> dict:
 
 def _raw(cfg, key: str):
     """The unresolved value at a dotted key such as ``controller.c[1]`` (None if absent)."""
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf import OmegaConf
 
     node = OmegaConf.to_container(cfg, resolve=False)
@@ -148,6 +150,7 @@ def compose(overrides=(), name: str = "config"):
     """``conf/<name>.yaml`` composed with ``overrides`` (a ``DictConfig`` without the
     ``hydra`` node), from any working directory and inside a running Hydra app as well (the
     app's global Hydra state is put back afterwards)."""
+    # deferred: Hydra only inside a running Hydra app
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
@@ -193,6 +196,7 @@ def load(overrides=(), name: str = "config", out_dir=None, validate: bool = True
     stppc.errors.ConfigError
         Bad input: an unknown key, a value that does not resolve or that the problem refuses.
     """
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf import OmegaConf, open_dict
 
     cfg = compose(overrides, name)
@@ -204,8 +208,6 @@ def load(overrides=(), name: str = "config", out_dir=None, validate: bool = True
             cfg.out_dir = None
     schema = None
     if name in UNTYPED:
-        from .schema import UNTYPED_STAGE_SCHEMAS
-
         schema = UNTYPED_STAGE_SCHEMAS.get(name)
     d = plain(cfg, schema)
     if validate:
@@ -225,6 +227,8 @@ def check(cfg: dict) -> None:
     configs, which simulate nothing); raises :class:`~stppc.errors.ConfigError`."""
     if "plant" not in cfg:
         return
+    # deferred: the problem builder loads the engine (scipy.integrate, the kernels); only
+    # validating a simulation config needs it
     from .scenario import build_problem
 
     if "baseline" not in cfg:
@@ -247,6 +251,7 @@ def group_options(group: str, conf_dir: Path = CONF_DIR) -> dict[str, dict]:
     A group file sets keys below its package: the group's name unless its header says
     otherwise (``# @package _global_``: the root). Its defaults list and values that
     interpolate (``${...}``) are left out. Reads the YAML files only (no Hydra)."""
+    # deferred: OmegaConf only for configs that come from Hydra
     from omegaconf import OmegaConf
 
     out = {}

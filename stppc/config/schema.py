@@ -11,7 +11,6 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
-from ..designs import REGISTRY
 from ..errors import ConfigError
 
 __all__ = [
@@ -103,6 +102,9 @@ def _controller_config() -> type:
     """The ``controller`` schema: the fields of every design's schema
     (:attr:`stppc.designs.base.Design.schema`), in registry order; a key two designs declare
     is an error (a key means one thing)."""
+    # deferred: the designs load numba, which composing a figures or report config does not need
+    from ..designs import REGISTRY
+
     fields, owner = [], {}
     for design in REGISTRY:
         if design.schema is None:
@@ -121,9 +123,6 @@ def _controller_config() -> type:
                        for d in REGISTRY[1:] if d.schema is not None) + ").")
     return dataclasses.make_dataclass("ControllerConfig", fields,
                                       namespace={"__doc__": doc, "__module__": __name__})
-
-
-ControllerConfig = _controller_config()
 
 
 @dataclass
@@ -150,23 +149,46 @@ class ScenarioConfig:
     initial_states: Any = field(default_factory=lambda: [[0.9, 0.1], [0.8, 0.1], [0.95, 0.05]])
 
 
-@dataclass
-class StppcConfig:
-    """The simulation config of one closed loop (``conf/config.yaml``)."""
-    plant: PlantConfig = field(default_factory=PlantConfig)
-    topology: TopologyConfig = field(default_factory=TopologyConfig)
-    leader: LeaderConfig = field(default_factory=LeaderConfig)
-    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
-    saturation: SaturationConfig = field(default_factory=SaturationConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    solver: SolverConfig = field(default_factory=SolverConfig)
-    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
-    out_dir: Optional[str] = None  # noqa: UP045 (OmegaConf reads typing.Optional, not X | None)
-    force: bool = False
-    #: run even when the preflight estimate (memory, disk, steps, time) exceeds the machine
-    force_size: bool = False
-    #: refuse work estimated to take longer than this many hours (stppc.engine.preflight)
-    max_hours: float = 6.0
+def _stppc_config() -> type:
+    """The simulation config schema, built once :data:`ControllerConfig` is."""
+    controller_config = globals().get("ControllerConfig") or __getattr__("ControllerConfig")
+
+    @dataclass
+    class StppcConfig:
+        """The simulation config of one closed loop (``conf/config.yaml``)."""
+        plant: PlantConfig = field(default_factory=PlantConfig)
+        topology: TopologyConfig = field(default_factory=TopologyConfig)
+        leader: LeaderConfig = field(default_factory=LeaderConfig)
+        disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+        saturation: SaturationConfig = field(default_factory=SaturationConfig)
+        controller: ControllerConfig = field(  # noqa: F821  (a module global once built)
+            default_factory=controller_config)
+        solver: SolverConfig = field(default_factory=SolverConfig)
+        scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+        out_dir: Optional[str] = None  # noqa: UP045 (OmegaConf reads typing.Optional, not X | None)
+        force: bool = False
+        #: run even when the preflight estimate (memory, disk, steps, time) exceeds the machine
+        force_size: bool = False
+        #: refuse work estimated to take longer than this many hours (stppc.engine.preflight)
+        max_hours: float = 6.0
+
+    StppcConfig.__qualname__ = "StppcConfig"
+    return StppcConfig
+
+
+#: The ``controller`` schema and the simulation config's, built on first use
+#: (:func:`_controller_config`, module ``__getattr__``): they come from the design registry,
+#: whose modules load numba, which the figures and report stages do not need.
+ControllerConfig: type
+StppcConfig: type
+_BUILDERS = {"ControllerConfig": _controller_config, "StppcConfig": _stppc_config}
+
+
+def __getattr__(name: str):
+    if name in _BUILDERS:
+        value = globals()[name] = _BUILDERS[name]()
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
