@@ -49,9 +49,10 @@ from numba import njit
 from numba.core.registry import CPUDispatcher
 
 from ..config import loader
-from ..config.scenario import Problem, build_problem
+from ..config.scenario import build_problem
 from ..engine import kernel as engine
 from ..engine.layout import A_UMAX, G_C, NST, n_channels, n_states
+from ..engine.problem import Problem
 from ..engine.simulate import run_rk4, run_solve_ivp
 from ..store import io
 

@@ -1,4 +1,4 @@
-"""Python front of the engine: run a :class:`~stppc.config.scenario.Problem` with the batched RK4
+"""Python front of the engine: run a :class:`~stppc.engine.problem.Problem` with the batched RK4
 kernel or with the ``solve_ivp`` reference path, and tidy the result into a table."""
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -32,9 +31,7 @@ from .layout import (
     n_channels,
     n_states,
 )
-
-if TYPE_CHECKING:  # annotations only: the config layer sits above the engine
-    from ..config.scenario import Problem
+from .problem import Problem
 
 __all__ = [
     "CHUNK_SECONDS",
