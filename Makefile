@@ -12,10 +12,22 @@ export MKL_NUM_THREADS ?= 1
 .PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness lint clean mutants
 
 help:
-	@echo "make reproduce  - run every stage of the paper reproduction (NAME=, ARGS=, FORCE=1)"
-	@echo "make test       - run the test suite (TEST_WORKERS=2)"
-	@echo "make test-fast  - the unit tests only (equations, metrics, claims)"
-	@echo "make bench      - benchmarks -> results/bench.parquet"
+	@echo "make reproduce  - every stage of the paper reproduction, then the report (NAME=, ARGS=, FORCE=1)"
+	@echo "make test       - the whole test suite, what CI runs (TEST_WORKERS=2, ARGS= for pytest)"
+	@echo "make test-fast  - the unit tests only (equations, metrics, claims; under a minute)"
+	@echo "make simulate   - the simulate stage into results/paper/simulate (ARGS= Hydra overrides)"
+	@echo "make compare    - STPPC against the baseline and the benchmark designs into results/paper/compare"
+	@echo "make ablate     - the standard ablation set as Hydra multiruns into results/paper/ablate"
+	@echo "make robustness - the full robustness design into results/paper/robustness_full"
+	@echo "make figures    - redraw the figures from the tables (never simulates)"
+	@echo "make report     - rebuild the HTML report from the tables and figures"
+	@echo "make check      - the tolerance gate against tests/golden/ (ARGS= a changed scenario)"
+	@echo "make golden     - rewrite the golden files (clean tree, paper scenario only)"
+	@echo "make bench      - benchmarks -> results/bench.parquet (about 4 min)"
+	@echo "make mutants    - the mutation harness -> results/mutants.parquet (ARGS=\"--only C01\")"
+	@echo "make lint       - ruff and the import contracts of the layers"
+	@echo "make install    - create .venv and install the project (every target does it when needed)"
+	@echo "make clean      - remove generated output (outputs, multirun, results, reports/build)"
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python >= 3.11 needed)"; exit 1; }
