@@ -1,6 +1,7 @@
 """``python -m stppc.store.runs``: list with filters, show a record, compare metrics with a tolerance."""
 
 import copy
+import itertools
 import json
 import re
 import shlex
@@ -266,8 +267,8 @@ def test_sweep_command_of_the_catalog_doc_prints_its_table(cfg, tmp_path, monkey
     """docs/CATALOG.md shows one command and its output for a sweep; the same command on a
     sweep of the same keys prints a table of the same columns."""
     doc = (ROOT / "docs" / "CATALOG.md").read_text()
-    m = re.search(r"```console\n\$ (python -m stppc\.store\.runs list[^\n]*)\n(.*?)```", doc,
-                  re.DOTALL)
+    m = re.search(r"```console\n\$ \.venv/bin/(python -m stppc\.store\.runs list[^\n]*)\n(.*?)```",
+                  doc, re.DOTALL)
     assert m, "docs/CATALOG.md has no console example of `python -m stppc.store.runs list`"
     argv = shlex.split(m.group(1))[3:]
     documented = m.group(2).splitlines()
@@ -281,3 +282,56 @@ def test_sweep_command_of_the_catalog_doc_prints_its_table(cfg, tmp_path, monkey
     header = next(ln for ln in out.splitlines() if ln.startswith("job"))
     assert header.split() == next(ln for ln in documented if ln.startswith("job")).split()
     assert out.splitlines()[-1] == documented[-1] == "10 run(s)"
+
+
+def test_config_hashes_of_the_catalog_doc_are_what_a_user_gets():
+    """The config hashes docs/CATALOG.md prints for its sweep's jobs are those of the configs
+    the sweep command composes today (a new config key changes them: the doc is updated)."""
+    from stppc.config import loader
+
+    doc = (ROOT / "docs" / "CATALOG.md").read_text()
+    sweep = re.search(r"\$ \.venv/bin/python -m pipelines\.simulate -m ((?:[^\n]*\\\n)*[^\n]*)",
+                      doc)[1]
+    args = sweep.replace("\\", " ").split()
+    swept = {k: v.split(",") for k, v in (a.split("=", 1) for a in args if "," in a)}
+    fixed = [a for a in args if "," not in a and not a.startswith("hydra")]
+    shown = re.findall(r"umax_t10/(\d+) \(config ([0-9a-f]{12}), ok\)", doc)
+    assert len(shown) == 5, shown
+    keys = list(swept)  # Hydra's basic sweeper: the last key varies fastest
+    combos = [dict(zip(keys, vals)) for vals in itertools.product(*(swept[k] for k in keys))]
+    for job, h in shown:
+        over = [f"{k}={v}" for k, v in combos[int(job)].items()] + fixed
+        assert loader.load(over, "config")["saturation"]["u_max"] == float(
+            combos[int(job)]["saturation.u_max"])
+        assert tracking.config_hash(loader.load(over, "config"))[:12] == h, (job, over)
+
+
+def test_a_list_value_prints_the_same_typed_or_from_a_config(cfg, tmp_path, capsys):
+    """A gain swept as typed (``controller.c='[52,58]'``) and the same gain in a run's config
+    (``[52.0, 58.0]``, as make reproduce's runs hold it) print alike: ``[52, 58]``."""
+    assert runs._fmt("[52,58]") == runs._fmt("[52.0, 58.0]") == runs._fmt([52.0, 58.0]) \
+        == "[52, 58]"
+    assert runs._fmt("[0.5, 1e-07]") == "[0.5, 1e-07]" and runs._fmt("[a]") == "[a]"
+    sweep = tmp_path / "sweep"
+    for k, gain in enumerate(("[52,58]", "[64,58]")):
+        c = copy.deepcopy(cfg)
+        c["controller"]["c"] = json.loads(gain)
+        job = {"name": "simulate", "num": k, "id": f"simulate_{k}", "mode": "multirun",
+               "launcher": "BasicLauncher", "sweep_dir": str(sweep)}
+        with tracking.job_context(job):
+            rec = tracking.run_record(c, "simulate", "ok", tracking.Timer(),
+                                      [f"controller.c={gain}"], extra={"metrics": HEADLINE})
+        io.write_json(rec, sweep / str(k) / "run.json")
+    (sweep / "multirun.yaml").write_text(
+        "hydra:\n  overrides:\n    task:\n    - controller.c='[52,58]','[64,58]'\n")
+    _, swept, _ = _cli(capsys, sweep, "list")
+    other = copy.deepcopy(cfg)
+    other["controller"]["c"] = [64.0, 58.0]
+    io.write_json(tracking.run_record(other, "simulate", "ok", tracking.Timer()),
+                  tmp_path / "plain" / "b" / "run.json")
+    io.write_json(tracking.run_record(cfg, "simulate", "ok", tracking.Timer()),
+                  tmp_path / "plain" / "a" / "run.json")
+    _, plain, _ = _cli(capsys, tmp_path / "plain", "list")
+    assert "[52, 58]" in swept and "[64, 58]" in swept, swept
+    assert "[52, 58]" in plain and "[64, 58]" in plain, plain
+    assert "52.0" not in plain + swept and "[52,58]" not in plain + swept

@@ -211,10 +211,22 @@ def _is_num(v) -> bool:
 
 
 def _fmt(v, digits: int = 6) -> str:
+    """A cell's text: numbers to ``digits`` significant digits, and a list of numbers (a
+    config list, JSON text in the catalog, or an override as typed) the same way whichever
+    form it came in: ``[52.0, 58.0]`` and ``[52,58]`` both print as ``[52, 58]``."""
     if _missing(v):
         return "-"
     if isinstance(v, float):
         return f"{v:.{digits}g}"
+    if isinstance(v, str) and v.startswith("[") and v.endswith("]"):
+        try:
+            items = json.loads(v)
+        except ValueError:
+            return v
+        if isinstance(items, list) and all(_is_num(x) for x in items):
+            return "[" + ", ".join(_fmt(float(x), digits) for x in items) + "]"
+    if isinstance(v, list | tuple) and all(_is_num(x) for x in v):
+        return "[" + ", ".join(_fmt(float(x), digits) for x in v) + "]"
     return str(v)
 
 
