@@ -658,3 +658,40 @@ def test_controller_T_p_changes_no_number():
     other = copy.deepcopy(cfg)
     other["baseline"]["T_p"] = 2.5
     assert not comparison.compute(other).metrics["value"].equals(a.metrics["value"])
+
+
+def test_product_text_cites_only_what_a_reader_can_open():
+    """The README, the docs, the reconstruction notes and the report cite the paper, the
+    literature and files of the repository: no path outside it, no text only the project's
+    authors had, and every relative link resolves."""
+    hits = []
+    for rel in ("README.md", "docs", "reports/reconstruction.md", "reports/report_notebook.py",
+                "tests/golden/README.md"):
+        base = ROOT / rel
+        for f in [base] if base.is_file() else sorted(base.rglob("*.md")):
+            text = f.read_text()
+            for k, ln in enumerate(text.splitlines(), 1):
+                if re.search(r"(?<![\w.])\.\./|task statement|reading guide", ln,
+                             re.IGNORECASE):
+                    hits.append(f"{f.relative_to(ROOT)}:{k}: {ln.strip()}")
+            for target in re.findall(r"\]\(([^)#\s]+)", text):
+                if not re.match(r"[a-z]+:", target) and not (f.parent / target).exists():
+                    hits.append(f"{f.relative_to(ROOT)}: link to a missing file {target}")
+    assert not hits, "\n".join(hits)
+
+
+def test_readme_lists_every_config_group_and_choice():
+    """The README's list of config groups is the one in ``conf/`` (choices in any order)."""
+    text = " ".join(README.read_text().split())
+    para = re.search(r"Config groups \(`conf/`\): (.*?)\. Every reading", text)[1]
+    listed = {}
+    for m in re.finditer(r"`(\w+)`(?: \(([^)]*)\))?", para):
+        listed[m[1]] = set(re.findall(r"\b[a-z][a-z0-9_]*\b", m[2] or "")) if m[2] else None
+    # "`observer`, `aux`, `shift` (on, off)": the choices after the last name are all three's
+    for g in ("observer", "aux"):
+        listed[g] = listed[g] or listed["shift"]
+    groups = {d.name: {f.stem for f in d.glob("*.yaml")}
+              for d in (ROOT / "conf").iterdir() if d.is_dir() and d.name != "hydra"}
+    assert set(listed) == set(groups), (set(listed) ^ set(groups))
+    for g, choices in groups.items():
+        assert choices <= (listed[g] or set()), (g, choices - (listed[g] or set()))
