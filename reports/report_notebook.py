@@ -46,6 +46,8 @@ from IPython.display import HTML, Markdown, display
 from stppc.store import commit as store
 from stppc.store import tracking
 from stppc.viz.figures import CAPTIONS as CAPTION  # the paper's figure captions, verbatim
+from stppc.viz.figures import extra_caption
+from stppc.viz.glossary import describe
 
 pd.set_option("display.max_rows", 200)
 R, FIG = Path(RESULTS), Path(FIGURES)
@@ -116,6 +118,12 @@ def img_tag(src, alt, width="100%"):
 def missing_box(what):
     return (f'<div class="missing" style="border:1px dashed #c00;padding:6px;color:#900">'
             f"not available: {html.escape(what)}</div>")
+
+
+def note_box(text):
+    """A neutral note: something the user did not ask for is not part of this report."""
+    return (f'<div class="note" style="border-left:3px solid #999;padding:4px 8px;color:#333;'
+            f'background:#f6f6f6">{text}</div>')
 
 
 def damaged_box(why):
@@ -328,7 +336,14 @@ OURS = {  # what our figure shows (how it was drawn, not what it proves)
             "error zoomed (bottom). Shaded: input saturated.",
     "fig6": "Baseline stand-in `ptftc` (right) beside STPPC (left), same scenario, limits and "
             "disturbances; red: the baseline's barrier singularity.",
-    "fig7": "Estimate d_hat_j (dashed) against the true composite disturbance d_true_j (solid).",
+    "fig7": "Row j: the composite disturbance D_{i,j} = h_{i,j}(x) + d_{i,j}(t) (at the last "
+            "level plus (g_u - 1) u) that the observer of eq. (18) estimates, as a thick light "
+            "line, its estimate dashed on top, each follower a colour; right: their difference. "
+            "This is not the external d_{i,j} alone, although the paper's caption names d_1 "
+            "and d_2: eq. (18) estimates the composite term, so that is what can be compared. "
+            "For the pendulum h_{i,1} = 0, so row 1 is the external d_{i,1} (assumption A4); "
+            "h_{i,2} is the gravity and friction term -(m g l/J) sin x_1 - (tau_f/J) x_2 (R12), "
+            "which follows the follower's motion and dwarfs d_{i,2} = 0.5 sin 2t.",
     "fig8": "Auxiliary states L_j (left) and U_j (right) of eq. (9), each follower.",
 }
 OURS["fig4"] = OURS["fig5"] = OURS["fig3"]
@@ -391,8 +406,8 @@ elif not extras:
 for p in extras:
     stage = "ablate" if p.stem.startswith("extra_ablation") else "compare"
     display(HTML(f'<figure class="extra-figure">{img_tag(p, p.stem, "70%")}'
-                 f"<figcaption>{html.escape(p.stem)}{diff_box(stage, 'This figure')}"
-                 "</figcaption></figure>"))
+                 f"<figcaption>{html.escape(extra_caption(p.stem))} <small>({p.name})</small>"
+                 f"{diff_box(stage, 'This figure')}</figcaption></figure>"))
 
 # %% [markdown]
 # ## Baseline comparison
@@ -460,8 +475,11 @@ else:
     head = jobs.join(head[[m for m in HEADLINE if m in head.columns]])
     display(HTML(head.map(fmt).to_html(classes="ablation", table_id="ablation")))
     units = ablation.drop_duplicates("metric").set_index("metric")["unit"]
-    display(Markdown("Units: " + ", ".join(f"{m} [{units[m]}]" for m in HEADLINE
-                                           if m in units.index and units[m])))
+    display(HTML("<p><b>Columns.</b> status, event_time and event_agent: how the job ended, "
+                 "when and at which follower it stopped early; "
+                 + "; ".join(f"<code>{m}</code>" + (f" [{esc(units[m])}]" if units.get(m) else "")
+                             + f": {esc(describe(m))}" for m in HEADLINE if m in units.index)
+                 + ".</p>"))
     full = ablation.pivot_table(index=["metric", "unit"], columns="job", values="value",
                                 aggfunc="first")
     display(HTML(details("all metrics of all ablation jobs (worst follower)",
@@ -505,7 +523,9 @@ if bench_path.is_file():
             display(HTML(f'<figure class="bench-figure">{img_tag(render(fig, "png", 150), "scaling", "70%")}'
                          "<figcaption>stppc.analysis.bench.scaling_figure</figcaption></figure>"))
 else:
-    display(HTML(missing_box("results/bench.parquet (run make bench)")))
+    display(HTML(note_box("The engine's speed is measured by <code>make bench</code> (about 4 "
+                          "minutes; <code>results/bench.parquet</code>), which <code>make "
+                          "reproduce</code> does not run; this section fills in once it has.")))
 
 # %% [markdown]
 # ## Robustness: which claims hold across plausible values of what the paper leaves out

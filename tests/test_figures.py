@@ -115,8 +115,24 @@ def test_fig6_baseline_marks_singularity():
 def test_fig7_observer_panels_per_order():
     fig = figures.fig7_observer(synthetic(2, order=3))
     assert len(fig.axes) == 6  # rows j = 1..3; signals left, estimation error right
-    labs = labels(fig.axes[2])
-    assert "$d_{1,2}$ true" in labs and r"$\hat d_{2,2}$ estimate" in labs and len(labs) == 4
+    ax = fig.axes[2]  # j = 2: per follower, the true line thick and light, the estimate
+    true = [ln for ln in ax.get_lines() if ln.get_gid() == "true"]  # dashed and drawn above
+    est = [ln for ln in ax.get_lines() if ln.get_gid() == "estimate"]
+    assert len(true) == len(est) == 2
+    for a, b in zip(true, est):
+        assert a.get_color() == b.get_color() and b.get_linestyle() == "--"
+        assert a.get_linewidth() > 2 * b.get_linewidth() and a.get_alpha() < 0.5
+        assert b.get_zorder() > a.get_zorder()
+    # one legend for every row: the two line styles, then each follower's colour
+    (leg,) = fig.legends
+    texts = [t.get_text() for t in leg.get_texts()]
+    assert texts == ["true $D_{i,j}$", r"estimate $\hat D_{i,j}$", "follower 1", "follower 2"]
+    assert "composite disturbance" in ax.get_title("left")
+    assert "(g_u - 1)" in fig.axes[4].get_title("left")
+    assert "(g_u - 1)" not in ax.get_title("left")  # only the last level holds the input term
+    many = figures.fig7_observer(synthetic(9, order=2))
+    texts = [t.get_text() for t in many.legends[0].get_texts()]
+    assert len(texts) == 2 + 6 + 1 and texts[-1].startswith("... 9 followers")
     err = fig.axes[3].get_lines()[1]  # follower 2, j = 2: 0.2 (sin(t - 0.05) - sin(t))
     np.testing.assert_allclose(err.get_ydata(), 0.2 * (np.sin(T - 0.05) - np.sin(T)),
                                atol=1e-12)

@@ -168,3 +168,21 @@ def test_sat_time_counts_saturated_samples_and_episode_window_keeps_its_tail():
     assert value(df, "sat_widening_1") == pytest.approx(0.75)
     assert value(df, "sat_utilisation_1") == pytest.approx(0.4 / 1.75)
     assert value(df, "sat_widening_2") == pytest.approx(0.0)
+
+
+def test_every_metric_has_a_meaning_and_its_unit_in_the_glossary():
+    """Each metric the module computes (here with saturation episodes, so the ``_k`` ones
+    appear) is explained by :mod:`stppc.viz.glossary`, which captions the report's figures."""
+    from stppc.viz import glossary
+
+    half = np.where((T > 1.0) & (T < 1.5), 3.0, 1.0)
+    v = np.where((T > 1.0) & (T < 1.2), 30.0, 1.0)
+    df = metrics.compute(synthetic(T, v=v, u=np.clip(v, -20, 20), saturated=(v > 20) * 1.0,
+                                   lower=-half, upper=half), CFG, run="r")
+    names = sorted(set(df["metric"]))
+    assert any(n.startswith("sat_start_") for n in names)
+    unexplained = [n for n in names if glossary.describe(n) == n or glossary.unit_of(n) is None]
+    assert not unexplained, unexplained
+    assert glossary.describe("obs_nrmse_2") != glossary.describe("obs_nrmse_1")
+    assert "d_2" in glossary.describe("obs_nrmse_2")
+    assert glossary.describe("no_such_metric") == "no_such_metric"

@@ -21,50 +21,9 @@ Windows and conventions (``T_a``, ``T_b``, ``F_inf`` are the controller's):
 * boundedness over a finite horizon is read as "no growth": the growth ratio of a signal is
   ``sup |x|`` over the second half of the run divided by ``sup |x|`` over the first half.
 
-Metric names and units (``[y]``, ``[u]`` are the output and input units of the plant):
-
-=============================== ======== ==========================================================
-metric                          unit     meaning
-=============================== ======== ==========================================================
-status_code                     code     0 ok, 1 singular, 2 diverged (agent 0)
-event_time                      s        time the run stopped early, for any reason (NaN if ok)
-singularity_time                s        time the error met a bound (NaN if it never did; agent 0)
-singularity_agent               index    follower that met it (NaN if none; agent 0)
-t_last                          s        last sample time (agent 0)
-completed                       1        1 if the run reached t_end (agent 0)
-zeta0_utilisation               1        |zeta(0)| over the bound on its side at t = 0
-t_enter_bounds                  s        first time from which zeta stays inside (-P_l, P_u)
-bound_violations                count    episodes with zeta outside the bounds at t >= T_a
-first_violation_time            s        start of the first such episode (NaN if none)
-bound_utilisation_max           1        max over t >= T_a of zeta/P_u (zeta >= 0) or -zeta/P_l
-max_bound_halfwidth_after_T_a   [y]      max over t >= T_a of the bounds' half-width (P_l + P_u)/2
-settling_time                   s        first time from which |zeta| <= F_inf to the end
-abs_zeta_at_T_b                 [y]      |zeta| at the first sample t >= T_b
-max_abs_zeta_after_T_b          [y]      max |zeta| for t >= T_b
-frac_within_F_inf_after_T_b     1        fraction of samples t >= T_b with |zeta| <= F_inf
-rms_tracking_error_after_T_b    [y]      RMS of y - y_0 for t >= T_b
-max_tracking_error_after_T_b    [y]      max |y - y_0| for t >= T_b
-sat_episodes                    count    all saturation episodes
-sat_episodes_after_T_a          count    episodes that start at t >= T_a
-sat_startup_end                 s        end of the last episode that starts before T_a
-sat_fraction                    1        fraction of samples saturated
-sat_time                        s        time saturated (samples x sample interval)
-sat_start_k, sat_end_k          s        first and last saturated sample of episode k
-sat_zeta_start_k                [y]      |zeta| at the start of episode k
-sat_zeta_peak_k                 [y]      max |zeta| over [start_k, end_k + 1 s]
-sat_widening_k                  [y]      max over that window of (P_l + P_u)/2 minus its start value
-sat_utilisation_k               1        max bound utilisation over that window
-peak_abs_v, peak_abs_u          [u]      max |v|, max |u|
-peak_abs_v_after_T_a            [u]      max |v| for t >= T_a (start-up excluded)
-control_energy                  [u]^2 s  integral of u^2 (trapezoid)
-obs_rmse_j, obs_max_error_j     [d_j]    RMS and max of d_hat_j - d_true_j for t >= T_a
-obs_nrmse_j                     1        obs_rmse_j over the RMS of d_true_j (same window)
-peak_abs_L_j, final_L_j, ...    [x_j]    auxiliary states L_j, U_j (eq. 9): max |.| and last value
-peak_abs_theta_j, final_theta_j 1        adaptive parameters theta_j
-growth_ratio_aux                1        max growth ratio over L_j, U_j
-growth_ratio_signals            1        max growth ratio over every closed-loop signal
-nonfinite_samples               count    samples with a non-finite closed-loop signal
-=============================== ======== ==========================================================
+Metric names, units and meanings: :data:`stppc.viz.glossary.METRICS` (a table a
+reader of the report and of ``runs list`` sees too; ``tests/test_metrics.py`` checks that
+every metric computed here has its entry).
 """
 
 from __future__ import annotations

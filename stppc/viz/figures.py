@@ -30,17 +30,21 @@ error after T_b of every design across the robustness design's points, gids ``"r
 from __future__ import annotations
 
 import io as _bytes_io
+import textwrap
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from . import glossary
+
 __all__ = [
     "BOUND_COLOR",
     "CAPTIONS",
     "LEADER_COLOR",
     "LIMIT_COLOR",
+    "MAX_LEGEND_ENTRIES",
     "MAX_SIDE_PX",
     "PENDULUM_UNITS",
     "SAT_COLOR",
@@ -48,6 +52,7 @@ __all__ = [
     "STYLE",
     "VERDICT_COLORS",
     "agents_of",
+    "extra_caption",
     "fig1_topology",
     "fig2_tracking",
     "fig6_baseline",
@@ -93,6 +98,31 @@ CAPTIONS = {
     "fig7": "The NDO for d 1 and d 2 .",
     "fig8": "Auxiliary system states.",
 }
+
+
+#: What the ablation set varies (``stppc.analysis.ablation.STANDARD_SET``), for the captions.
+_ABLATION_PARTS = ("one bar per job of the standard ablation set: each combination of "
+                   "STPPC's disturbance observer, auxiliary system (eq. 9) and shift function "
+                   "switched on or off, and the alternative readings R5 (auxiliary top) and R8 "
+                   "(step-1 observer base)")
+
+
+def extra_caption(name: str) -> str:
+    """A reader's caption for a figure the paper does not have (``extra_*``): what it shows
+    and what to read from it, with every metric named in words
+    (:func:`stppc.viz.glossary.describe`)."""
+    if name == "extra_claims":
+        return ("The claim ledger at a glance: one row per claim of the paper, coloured by its "
+                "verdict (reproduced, partly, not reproduced, not testable). The scorecard "
+                "above gives the number behind each verdict.")
+    if name.startswith("extra_ablation_"):
+        metric = name[len("extra_ablation_"):]
+        unit = glossary.unit_of(metric)
+        return (f"Ablation: {glossary.describe(metric)} (metric {metric}"
+                + (f", unit {unit}" if unit and unit != "1" else "") + f"), {_ABLATION_PARTS}; "
+                "n/a where a job has no value (for example no singularity). Read which part "
+                "of STPPC moves this number, and by how much.")
+    return name
 
 
 @contextmanager
@@ -193,9 +223,24 @@ def _limit_of(limit, agent):
     return float(np.asarray(limit, dtype=float)[agent - 1])
 
 
+#: Most entries a legend lists; past it (30 followers, say) it names the first ones and how
+#: many there are, instead of a column taller than the figure (which collapses the layout).
+MAX_LEGEND_ENTRIES = 8
+
+
 def legend_right(ax, **kw):
-    """Legend outside the axes on the right (constrained layout makes room for it)."""
-    return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kw)
+    """Legend outside the axes on the right (constrained layout makes room for it), of at most
+    :data:`MAX_LEGEND_ENTRIES` entries: a longer one keeps the first ones and ends with a line
+    saying how many were drawn."""
+    handles, labels = ax.get_legend_handles_labels()
+    if len(handles) > MAX_LEGEND_ENTRIES:
+        from matplotlib.lines import Line2D  # deferred: matplotlib takes ~2 s to load
+
+        keep = MAX_LEGEND_ENTRIES - 1
+        handles = handles[:keep] + [Line2D([], [], color="none")]
+        labels = labels[:keep] + [f"... {len(labels)} lines in all"]
+    return ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                     borderaxespad=0.0, **kw)
 
 
 def _tlabel(ax, units):
@@ -422,32 +467,46 @@ def _mark_stop(ax, t_s, last=None, label="_nolegend_"):
 # --------------------------------------------------------------------------- figure 7
 
 def fig7_observer(traj: pd.DataFrame, orders=None, units=PENDULUM_UNITS):
-    """Figure 7: estimated composite disturbance d_hat_j (dashed) against the true d_true_j
-    (solid) of every follower (left), and the estimation error d_hat_j - d_true_j (right),
-    one row per order j (default all j = 1..n)."""
+    """Figure 7: the composite disturbance ``D_{i,j}`` that the observer of eq. (18) estimates
+    (``d_true_j``: ``h_{i,j}(x) + d_{i,j}(t)``, at the last level also ``(g_u - 1) u``) as a thick
+    light line (gid ``true``), the estimate ``d_hat_j`` dashed on top of it (gid ``estimate``),
+    so that both stay visible, every follower (left); the estimation error
+    ``d_hat_j - d_true_j`` (right); one row per order j (default all j = 1..n). One legend
+    serves every row: the line styles, then the followers' colours (the first six named)."""
+    from matplotlib.lines import Line2D  # deferred: matplotlib takes ~2 s to load
+
     orders = list(orders or range(1, order_of(traj) + 1))
+    n = order_of(traj)
+    agents = agents_of(traj)
     with style():
-        fig, axes = _figure(len(orders), 2, size=(10.0, 2.4 * len(orders) + 0.6), sharex=True,
+        fig, axes = _figure(len(orders), 2, size=(10.0, 2.4 * len(orders) + 0.9), sharex=True,
                             gridspec_kw={"width_ratios": [1.6, 1]})
         for r, j in enumerate(orders):
             ax, err = axes[r, 0], axes[r, 1]
-            for k, a in enumerate(agents_of(traj)):
+            for k, a in enumerate(agents):
                 d = one_agent(traj, a)
-                c = f"C{k}"
-                ax.plot(d["t"], d[f"d_true_{j}"], color=c, lw=1.6, alpha=0.8,
-                        label=f"$d_{{{a},{j}}}$ true")
-                ax.plot(d["t"], d[f"d_hat_{j}"], color=c, ls="--", lw=1.0,
-                        label=rf"$\hat d_{{{a},{j}}}$ estimate")
+                c = f"C{k % 8}"
+                ax.plot(d["t"], d[f"d_true_{j}"], color=c, lw=2.8, alpha=0.35, zorder=2,
+                        gid="true")
+                ax.plot(d["t"], d[f"d_hat_{j}"], color=c, ls="--", lw=1.0, zorder=3,
+                        gid="estimate")
                 err.plot(d["t"], d[f"d_hat_{j}"] - d[f"d_true_{j}"], color=c, lw=0.9,
-                         label=f"follower {a}")
+                         gid="error")
             unit = _unit(units, f"d_{j}")
-            ax.set_ylabel(f"$d_{{{j}}}${unit}")
-            ax.set_title(f"composite disturbance, order $j = {j}$", loc="left")
-            err.set_ylabel(rf"$\hat d_{{{j}}} - d_{{{j}}}${unit}")
+            ax.set_ylabel(f"$D_{{i,{j}}}${unit}")
+            lumped = (f"$h_{{i,{j}}} + d_{{i,{j}}}$" + (" $+ (g_u - 1)\\,u$" if j == n else ""))
+            ax.set_title(f"level $j = {j}$: composite disturbance $D_{{i,{j}}}$ = {lumped}",
+                         loc="left")
+            err.set_ylabel(rf"$\hat D_{{i,{j}}} - D_{{i,{j}}}${unit}")
             err.set_title("estimation error", loc="left")
-            legend_right(err, fontsize=7)
-        handles, labels = axes[0, 0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6),
+        handles = [Line2D([], [], color="0.3", lw=2.8, alpha=0.35, label="true $D_{i,j}$"),
+                   Line2D([], [], color="0.3", ls="--", lw=1.0, label=r"estimate $\hat D_{i,j}$")]
+        handles += [Line2D([], [], color=f"C{k % 8}", lw=1.5, label=f"follower {a}")
+                    for k, a in enumerate(agents[:6])]
+        if len(agents) > 6:
+            handles.append(Line2D([], [], color="none",
+                                  label=f"... {len(agents)} followers (colours repeat)"))
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5),
                    fontsize=7)
         _tlabel(axes[-1, 0], units)
         _tlabel(axes[-1, 1], units)
@@ -560,7 +619,8 @@ def fig_ablation(summary: pd.DataFrame, metric: str, label_col: str = "variant",
         ax.set_yticklabels(vals.index.astype(str), fontsize=7)
         unit = d["unit"].iloc[0] if "unit" in d.columns and len(d) else ""
         ax.set_xlabel(f"{metric}" + (f" [{unit}]" if unit else ""))
-        ax.set_title(f"Ablation: {metric}")
+        ax.set_title("\n".join(textwrap.wrap(f"Ablation: {glossary.describe(metric)}", 80)),
+                     fontsize=9)
     return fig
 
 
