@@ -335,3 +335,34 @@ def test_a_list_value_prints_the_same_typed_or_from_a_config(cfg, tmp_path, caps
     assert "[52, 58]" in swept and "[64, 58]" in swept, swept
     assert "[52, 58]" in plain and "[64, 58]" in plain, plain
     assert "52.0" not in plain + swept and "[52,58]" not in plain + swept
+
+
+def test_a_singularity_names_its_controller_where_it_is_not_the_runs_own(cfg, tmp_path,
+                                                                         capsys):
+    """A compare run's status is STPPC's and its singularity the baseline's: the listing
+    says whose (``6.909 (ptftc)``); a singular run of the controller itself shows the time
+    alone. Records written before ``singularity_controller`` existed are read the same way."""
+    from stppc.store import catalog
+    from tests.conftest import compose_plain
+
+    cmp_cfg = compose_plain(["solver.t_end=8"], "compare")
+    for name, extra in (("new", {"singularity_controller": "ptftc"}), ("old", {})):
+        rec = tracking.run_record(cmp_cfg, "compare", "ok", tracking.Timer(), extra={
+            "stppc_status": "ok", "baseline_status": "singular",
+            "singularity_time": 6.9085, "singularity_agent": 1, **extra})
+        io.write_json(rec, tmp_path / "cmp" / name / "run.json")
+    c = copy.deepcopy(cfg)
+    c["controller"]["name"] = "ptftc"
+    io.write_json(tracking.run_record(c, "simulate", "singular", tracking.Timer(), extra={
+        "singularity_time": 6.9085, "singularity_agent": 1}), tmp_path / "cmp" / "sim" / "run.json")
+    df = catalog.build([tmp_path / "cmp"])
+    assert df.set_index(df["run_dir"].map(lambda p: Path(p).name))[
+        "singularity_controller"].to_dict() == {"new": "ptftc", "old": "ptftc", "sim": "ptftc"}
+    rc, out, _ = _cli(capsys, tmp_path / "cmp", "list")
+    rows = {Path(ln.split()[0]).name: ln for ln in out.splitlines()[1:] if ln.strip()}
+    assert rc == 0 and "6.909 (ptftc)" in rows["new"] and "6.909 (ptftc)" in rows["old"]
+    assert "6.909" in rows["sim"] and "(ptftc)" not in rows["sim"].split("ptftc", 1)[0]
+    rc, out, _ = _cli(capsys, tmp_path / "cmp", "show", str(tmp_path / "cmp" / "old"))
+    assert rc == 0 and "ok (singularity_time 6.9085 s, agent 1, of ptftc)" in out, out
+    up = catalog.upgrade(df.drop(columns=["singularity_controller"]))
+    assert list(up["singularity_controller"]) == list(df["singularity_controller"])

@@ -67,6 +67,9 @@ def _compare_into(cfg: dict, staging) -> tuple[str, dict]:
         "baseline_status": base.status,
         "singularity_time": base.event_time if base.status == "singular" else None,
         "singularity_agent": base.event_agent if base.status == "singular" else None,
+        # the singularity above is the baseline's, not the run's own (status is STPPC's)
+        "singularity_controller": (comp.run(BASELINE_RUN).controller
+                                   if base.status == "singular" else None),
         "verdicts": dict(zip(comp.claims["claim_id"].astype(int).astype(str),
                              comp.claims["verdict"])),
         "metrics": tracking.headline_metrics(traj[traj["run"] == STPPC_RUN], cfg),

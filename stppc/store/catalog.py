@@ -64,7 +64,7 @@ DEFAULT_ROOTS = ("results", "multirun", "outputs")
 #: The fixed columns, in this order; ``docs/CATALOG.md`` says what each holds and in which
 #: unit (its table lists exactly these, tested), then the prefixed ones (:data:`PREFIXES`).
 BASE_COLUMNS = ["run_dir", "stage", "status", "singularity_time", "singularity_agent",
-                "event_time", "event_agent", "config_hash", "controller", "job_num",
+                "singularity_controller", "event_time", "event_agent", "config_hash", "controller", "job_num",
                 "job_name", "job_id", "launcher", "sweep_dir", "overrides", "git_commit",
                 "git_dirty", "package_version", "code_fingerprint", "host", "start", "end",
                 "wall_time_s", "n_samples", "error", "record_mtime_ns", "record_size"]
@@ -167,6 +167,19 @@ def _singularity(rec: dict) -> tuple:
     return None, None
 
 
+def _singular_controller(rec: dict, sing_t) -> str | None:
+    """The controller whose error met its bound: as recorded, else (records written before
+    it was) the baseline's for a compare run, whose singularity is its baseline's, and the
+    run's own controller for the other stages."""
+    if sing_t is None or (isinstance(sing_t, float) and math.isnan(sing_t)):
+        return None
+    if rec.get("singularity_controller"):
+        return rec["singularity_controller"]
+    cfg = rec.get("config") or {}
+    part = "baseline" if rec.get("stage") == "compare" else "controller"
+    return (cfg.get(part) or {}).get("name")
+
+
 def row(rec: dict, run_dir: Path, stat: os.stat_result | None = None,
         metrics: dict | None = None) -> dict:
     """One catalog row from one run record."""
@@ -180,6 +193,8 @@ def row(rec: dict, run_dir: Path, stat: os.stat_result | None = None,
         "status": rec.get("status"),
         "singularity_time": sing_t,
         "singularity_agent": sing_a,
+        # whose singularity: the compare stage records its baseline's beside STPPC's status
+        "singularity_controller": _singular_controller(rec, sing_t),
         "event_time": rec.get("event_time"),
         "event_agent": rec.get("event_agent"),
         "config_hash": rec.get("config_hash"),
@@ -406,6 +421,10 @@ def upgrade(df: pd.DataFrame) -> pd.DataFrame:
         df["singularity_time"] = pd.to_numeric(df["event_time"], errors="coerce").where(singular)
         df["singularity_agent"] = pd.to_numeric(df["event_agent"],
                                                 errors="coerce").where(singular).astype("Int64")
+    if len(df):  # a catalog written before singularity_controller was a column
+        own = df["controller"].where(df["stage"] != "compare", df.get("cfg.baseline.name"))
+        df["singularity_controller"] = df["singularity_controller"].where(
+            df["singularity_controller"].notna() | df["singularity_time"].isna(), own)
     return order(df)
 
 

@@ -66,6 +66,7 @@ __all__ = [
     "OPTIONS",
     "OUTCOME",
     "POSITIONALS",
+    "SINGULARITY",
     "Key",
     "RunNotFound",
     "RunUnverified",
@@ -90,6 +91,7 @@ __all__ = [
     "values_of",
     "varying_config",
     "where",
+    "with_singularity",
 ]
 
 EXIT_NOT_FOUND = 2
@@ -480,8 +482,33 @@ def default_columns(df: pd.DataFrame) -> list[Key]:
     job = [Key("job", "job_num")] if df["job_num"].notna().any() else []
     return ([Key("run", "run_dir")] + job
             + [Key("hash", "config_hash"), Key("stage", "stage"), Key("status", "status"),
-               Key("singularity_time", "singularity_time"), Key("controller", "controller"),
+               Key("singularity", SINGULARITY), Key("controller", "controller"),
                Key("start", "start"), Key("wall_s", "wall_time_s")] + keys + extra)
+
+
+#: The column ``list`` shows a singularity in: its time and, when it is not the row's own
+#: controller's (a compare run records its baseline's), whose it is: ``6.909 (ptftc)``.
+SINGULARITY = "singularity"
+
+
+def with_singularity(df: pd.DataFrame, digits: int | None = 4) -> pd.DataFrame:
+    """``df`` with the :data:`SINGULARITY` text column (module doc); the time to ``digits``
+    significant digits (None: in full)."""
+    df = df.copy()
+    t = df["singularity_time"] if "singularity_time" in df.columns else pd.Series(
+        None, index=df.index, dtype=float)
+    who = df["singularity_controller"] if "singularity_controller" in df.columns else None
+    own = df["controller"] if "controller" in df.columns else None
+    text = []
+    for i in df.index:
+        cell = ("-" if _missing(t[i]) else repr(float(t[i]))) if digits is None \
+            else _fmt(t[i], digits)
+        if cell != "-" and who is not None and not _missing(who[i]) and (
+                own is None or who[i] != own[i]):
+            cell += f" ({who[i]})"
+        text.append(cell)
+    df[SINGULARITY] = text
+    return df
 
 
 def _cell(key: Key, value, sweep, digits: int) -> str:
@@ -504,7 +531,7 @@ def cmd_list(args, df: pd.DataFrame) -> int:
         df = df[df["controller"] == args.controller]
     if args.stage:
         df = df[df["stage"] == args.stage]
-    df = where(df, args.where)
+    df = with_singularity(where(df, args.where), None if args.json or args.csv else 4)
     keys = default_columns(df)
     wanted = [k for spec in args.columns or [] for k in spec.split(",") if k.strip()]
     if wanted:
@@ -568,7 +595,9 @@ def cmd_show(args, df: pd.DataFrame) -> int:
         if t_s is not None:
             status += f" at t={t_s:.6g} s, agent {agent}"
     elif t_s is not None:  # the compare stage: its baseline run's singularity
-        status += f" (singularity_time {t_s:.6g} s, agent {agent})"
+        who = catalog._singular_controller(rec, t_s)
+        status += (f" (singularity_time {t_s:.6g} s, agent {agent}"
+                   + (f", of {who}" if who else "") + ")")
     lines = [
         ("run", _rel(r["run_dir"])),
         ("stage", rec.get("stage")),
