@@ -144,6 +144,13 @@ FIG_OK = FIG not in BROKEN  # the figure files are shown only from a figures run
 claims = load("compare/claims.parquet")
 metrics = load("compare/metrics.parquet")
 ablation = load("ablate/ablation_summary.parquet")
+try:  # make robustness's full design when it is there, else make reproduce's (as the figures)
+    RB = store.robustness_run(R) or R / "robustness"
+except store.RunDamaged as exc:  # its sections say so in red, never show the other run instead
+    RB = exc.run_dir
+    _STATES[RB] = ("damaged", None, str(exc))  # also a run of another stage: none of its tables
+    BROKEN[RB] = str(exc)
+rob = load("robustness.parquet", RB)
 scen = record(SCENARIO)  # stppc.stages.provenance.provenance, written by the report stage
 STAGE_ROWS = {row["stage"]: row for row in (scen or {}).get("stages", [])}
 PAPER = bool(scen and scen.get("paper"))
@@ -161,10 +168,16 @@ def diffs(stage):
     return STAGE_ROWS.get(stage, {}).get("differences", [])
 
 
-def diff_box(stage, what="This"):
+#: The config keys a figure depends on, where it is fewer than its stage's (prefixes): the
+#: topology figure is drawn from the graph alone, so a changed input limit is no warning there.
+FIGURE_KEYS = {"fig1": ("topology.",)}
+
+
+def diff_box(stage, what="This", keys=None):
     """A box naming every value in which ``stage`` ran differently from the paper scenario
-    (its default config); empty when it did not."""
-    d = diffs(stage)
+    (its default config), only those under the prefixes ``keys`` when given (what a figure
+    depends on); empty when there is none."""
+    d = [r for r in diffs(stage) if keys is None or r["key"].startswith(tuple(keys))]
     if not d:
         return ""
     items = "; ".join(f"<code>{html.escape(r['key'])} = {html.escape(value_text(r['value']))}"
@@ -184,7 +197,8 @@ if UNVERIFIED:
 missing_stages = [s for s, ok in {"simulate": sim_rec is not None,
                                   "compare": cmp_rec is not None,
                                   "claims": claims is not None,
-                                  "ablate": ablation is not None}.items() if not ok]
+                                  "ablate": ablation is not None,
+                                  "robustness": rob is not None}.items() if not ok]
 
 # %%
 if scen is None:
@@ -390,7 +404,7 @@ for k in range(1, 9):
         f'<blockquote style="margin:0 0 0.5em 0;border-left:3px solid #999;padding-left:8px">'
         f'“{html.escape(S4[name])}”</blockquote>'
         f'<p><b>Ours.</b> {html.escape(OURS[name])}</p>'
-        f'{diff_box(FIGURE_STAGE[name], "This figure")}{claims_for(k)}</div>'
+        f'{diff_box(FIGURE_STAGE[name], "This figure", FIGURE_KEYS.get(name))}{claims_for(k)}</div>'
         f'<div style="flex:1 1 auto">{body}</div></figure>'))
 
 # %% [markdown]
@@ -537,16 +551,9 @@ else:
 # `make reproduce` runs a reduced design (64 points); `make robustness` the full one (512).
 
 # %%
-try:  # make robustness's full design when it is there, else make reproduce's (as the figures)
-    RB = store.robustness_run(R) or R / "robustness"
-except store.RunDamaged as exc:  # its sections say so in red, never show the other run instead
-    RB = exc.run_dir
-    _STATES[RB] = ("damaged", None, str(exc))  # also a run of another stage: none of its tables
-    BROKEN[RB] = str(exc)
-rob = load("robustness.parquet", RB)
 if rob is None:
-    display(HTML(unavailable(RB, f"{RB}/robustness.parquet (run make robustness or make "
-                             "reproduce)")))
+    display(HTML(unavailable(RB, f"{RB}/robustness.parquet: the robustness stage has not run "
+                             f"for this result set ({R})")))
 else:
     display(HTML(diff_box("robustness", "Every table of this section")))
     rec = run_record(RB) or {}

@@ -169,6 +169,13 @@ def test_report_says_paper_scenario_only_when_nothing_differs(tmp_path):
     assert "Paper scenario" not in page and "Not the paper scenario" in page
     assert re.search(r"simulate\s*</td>\s*<td><code>saturation.u_max</code></td>\s*<td><code>"
                      r"25.0</code></td>\s*<td><code>17.5</code>", page)
+    # a figure warns of the differences it depends on: the topology figure of none here
+    figure = {m[1]: m[2] for m in re.finditer(r'<figure [^>]*id="(fig\d)"(.*?)</figure>', page,
+                                                 re.DOTALL)}
+    assert 'class="differs"' not in figure["fig1"] and "saturation.u_max" in figure["fig2"]
+    # the stages of the set that have no output are all named, the robustness stage too
+    missing = re.search(r"Stages without output</strong>[^\n]*", page)[0]
+    assert "ablate" in missing and "robustness" in missing, missing
 
 
 def _designs_tables():
