@@ -122,9 +122,11 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     assert "compare controller.c [60.0,58.0] [52.0,58.0]" in top
     for stage in ("simulate", "compare", "ablate", "robustness"):  # not run: no row
         assert (f"{stage} solver.t_end 8.0 20.0" in top) == (stage in ("simulate", "compare"))
-    for name, fig in doc.figures.items():  # beside each figure: the values of its stage
-        assert "did not run the paper scenario" in fig["text"] and "solver.t_end = 8.0" in \
-            fig["text"], name
+    for name, fig in doc.figures.items():  # beside each figure: the values it depends on
+        warned = "did not run the paper scenario" in fig["text"]
+        # the topology figure depends on topology.* alone, which this set did not change
+        assert warned == (name != "fig1"), name
+        assert ("solver.t_end = 8.0" in fig["text"]) == warned, name
     assert "controller.c = [60.0,58.0]" in doc.figures["fig6"]["text"]  # drawn from compare
     assert "controller.c = [60.0,58.0]" in doc.figures["fig3"]["text"]  # its claims' verdicts
     assert all("controller.c" in r["cells"][-1] for r in doc.scorecard)  # beside each claim
