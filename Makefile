@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness lint clean mutants
+.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report notebook check golden robustness lint clean mutants
 
 help:
 	@echo "make reproduce  - every stage of the paper reproduction, then the report (NAME=, ARGS=, FORCE=1)"
@@ -21,6 +21,7 @@ help:
 	@echo "make robustness - the full robustness design into results/paper/robustness_full"
 	@echo "make figures    - redraw the figures from the tables (never simulates)"
 	@echo "make report     - rebuild the HTML report from the tables and figures"
+	@echo "make notebook   - the report notebook as reports/build/report_notebook.ipynb, to open in Jupyter"
 	@echo "make check      - the tolerance gate against tests/golden/ (ARGS= a changed scenario)"
 	@echo "make golden     - rewrite the golden files (clean tree, paper scenario only)"
 	@echo "make bench      - benchmarks -> results/bench.parquet (about 4 min)"
@@ -88,6 +89,11 @@ figures: $(STAMP)
 
 report: $(STAMP)
 	$(PY) -m pipelines.report $(ARGS)
+
+# the report notebook (a jupytext script) as a classic .ipynb; open and rerun it in Jupyter
+notebook: $(STAMP)
+	mkdir -p reports/build
+	$(VENV)/bin/jupytext --quiet --to notebook --output reports/build/report_notebook.ipynb reports/report_notebook.py
 
 lint: $(STAMP)
 	$(PY) -m ruff check stppc pipelines tests reports tools

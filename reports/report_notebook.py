@@ -50,6 +50,13 @@ from stppc.viz.figures import extra_caption
 from stppc.viz.glossary import describe
 
 pd.set_option("display.max_rows", 200)
+# Relative paths are the repository's: the report stage injects absolute ones, and opened in
+# Jupyter (whose working directory is reports/) the defaults above still find make reproduce's.
+REPO = next((p for p in (Path.cwd(), *Path.cwd().parents) if (p / "pyproject.toml").is_file()),
+            Path.cwd())
+RESULTS, FIGURES, RECONSTRUCTION, BENCH, SCENARIO, GOLDEN, GOLDEN_SCENARIOS = (
+    str(REPO / p) for p in (RESULTS, FIGURES, RECONSTRUCTION, BENCH, SCENARIO, GOLDEN,
+                            GOLDEN_SCENARIOS))
 R, FIG = Path(RESULTS), Path(FIGURES)
 
 

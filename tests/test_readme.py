@@ -498,6 +498,19 @@ def check_gate(sb, cmd, p):
         assert drift and 0.25 <= int(drift[1]) / int(drift[2]) <= 0.5, p.stdout
 
 
+def check_notebook(sb, cmd, p):
+    """``make notebook``: the report notebook's cells, the parameters cell tagged, no outputs."""
+    import jupytext
+    import nbformat
+
+    ok(p)
+    nb = nbformat.read(sb / "reports/build/report_notebook.ipynb", as_version=4)
+    src = jupytext.read(ROOT / "reports/report_notebook.py")
+    assert [c.source for c in nb.cells] == [c.source for c in src.cells]
+    assert any("parameters" in c.metadata.get("tags", []) for c in nb.cells)
+    assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
+
+
 @dataclass
 class Check:
     pattern: str                       # re.fullmatch on the command
@@ -545,6 +558,7 @@ CHECKS = [
     Check(r"\.venv/bin/python -m stppc\.store\.runs list .*", check_runs_list),
     Check(r"\.venv/bin/python -m stppc\.store\.runs show .*", check_runs_show),
     Check(r"\.venv/bin/python -m stppc\.store\.runs compare .*", check_runs_compare),
+    Check(r"make notebook", check_notebook, real=True),
     Check(r"make check", check_gate),
     # real: the README quotes make's own report of the gate's exit status
     Check(r'make check ARGS=".*"', check_gate, real=True),
