@@ -30,7 +30,7 @@ NUMBA_CACHE_DIR = ROOT / ".numba_cache"
 
 #: Sources of the kernel's compile-time constants (the array layout, the design registry's
 #: codes and columns), which use no ``njit`` themselves.
-_CONSTANT_SOURCES = ("engine/layout.py", "designs/")
+_CONSTANT_SOURCES = ("engine/layout.py", "designs/", "model/leader_family.py")
 
 
 def compiled_sources_key(package_dir=None) -> str:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from stppc.model import leader
+from stppc.model import leader, leader_family
 from tests.equation_support import TIMES, engine_eval, module_values, random_state, variant
 
 pytestmark = [pytest.mark.unit]
@@ -115,3 +115,79 @@ def test_kernel_runs_the_current_leader_function():
         chan, _ = engine_eval(cfg, t, X)
         want = module_values(cfg, t, X)["y0"]
         np.testing.assert_allclose(chan["y_leader"], want, rtol=1e-15)
+
+
+# --------------------------------------------------------------------------- the family
+_ts, _h, _t0, _tau = sp.symbols("t h t0 tau", real=True)
+_STEP = _h * (1 + sp.tanh((_ts - _t0) / _tau)) / 2
+_STEP_DERIVS = [sp.lambdify((_ts, _h, _t0, _tau), sp.diff(_STEP, _ts, k))
+                for k in range(leader_family.MAX_ORDER + 1)]
+
+
+@pytest.mark.parametrize("k", range(leader_family.MAX_ORDER + 1))
+def test_smooth_step_derivative_every_order_against_sympy(k):
+    """d^k/dt^k of h (1 + tanh((t - t0)/tau)) / 2 (k = 0..MAX_ORDER) against sympy."""
+    rng = np.random.default_rng(RNG_SEED + 100 + k)
+    for _ in range(100):
+        t, h, t0 = rng.uniform(-5, 25), rng.uniform(-3, 3), rng.uniform(0, 20)
+        tau = rng.uniform(0.2, 4)
+        want = _STEP_DERIVS[k](t, h, t0, tau)
+        np.testing.assert_allclose(leader.smooth_step_derivative(t, h, t0, tau, k), want,
+                                   rtol=1e-9, atol=1e-12 * (1 + abs(h)) / tau**k)
+
+
+def test_leader_signal_of_each_kind():
+    """The packed family: ``sine`` is leader_derivative of its first term bit for bit, ``sines``
+    the sum of its terms, ``smooth_step`` the step plus the offset (at k = 0 only)."""
+    rng = np.random.default_rng(RNG_SEED + 200)
+    kind, p = leader_family.pack({"kind": "sine", "amplitude": 1.5, "omega": 0.5, "phase": 0.2,
+                           "offset": 0.1})
+    terms = [{"amplitude": 1.5, "omega": 0.5, "phase": 0.0},
+             {"amplitude": 0.3, "omega": 1.5, "phase": 0.5},
+             {"amplitude": -0.2, "omega": 2.5}]
+    ks, ps = leader_family.pack({"kind": "sines", "terms": terms, "offset": 0.4})
+    kst, pst = leader_family.pack({"kind": "smooth_step", "height": 2.0, "t_step": 5.0, "tau": 0.7,
+                            "offset": -1.0})
+    assert (kind, ks, kst) == (0, 1, 2)
+    for t in rng.uniform(0, 20, 50):
+        for k in range(4):
+            assert leader.leader_signal(t, kind, p, k) == leader.leader_derivative(
+                t, 1.5, 0.5, 0.2, 0.1, k)
+            want = sum(leader.leader_derivative(t, d["amplitude"], d["omega"],
+                                                d.get("phase", 0.0), 0.0, k) for d in terms)
+            np.testing.assert_allclose(leader.leader_signal(t, ks, ps, k),
+                                       want + (0.4 if k == 0 else 0.0), rtol=1e-13, atol=1e-14)
+            np.testing.assert_allclose(leader.leader_signal(t, kst, pst, k),
+                                       _STEP_DERIVS[k](t, 2.0, 5.0, 0.7) - (k == 0),
+                                       rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize(("lead", "key"), [
+    ({"kind": "spline"}, "leader.kind"),
+    ({"kind": "sines", "terms": []}, "leader.terms"),
+    ({"kind": "sines", "terms": [{"amplitude": 1, "omega": 1}] * 5}, "leader.terms"),
+    ({"kind": "sines", "terms": [{"amplitude": "x", "omega": 1}]}, "leader.terms[0].amplitude"),
+    ({"kind": "smooth_step", "height": 1, "t_step": 5, "tau": 0}, "leader.tau"),
+    ({"kind": "smooth_step", "height": float("nan"), "t_step": 5, "tau": 1}, "leader.height"),
+    ({"kind": "sine", "amplitude": 1.5, "omega": True}, "leader.omega"),
+])
+def test_pack_refuses_a_leader_outside_the_family_naming_the_key(lead, key):
+    with pytest.raises(ValueError) as exc:
+        leader_family.pack(lead)
+    assert exc.value.args[0] == key
+
+
+@pytest.mark.parametrize("choice", ["sines", "smooth_step"])
+def test_engine_runs_each_leader_of_the_family(choice):
+    """``leader=sines`` and ``leader=smooth_step`` (conf/leader/) run through the engine: the
+    leader channel is the family's y_0 and the run records a status."""
+    from stppc.config import loader
+    from stppc.config.scenario import build_problem
+    from stppc.engine.simulate import run_rk4
+
+    cfg = loader.load([f"leader={choice}", "solver.t_end=1", "solver.sample_dt=0.05"])
+    res = run_rk4(build_problem(cfg), parallel=False, progress=False)[0]
+    kind, p = leader_family.pack(dict(cfg["leader"]))
+    want = [leader.leader_signal(t, kind, p, 0) for t in res.t]
+    np.testing.assert_allclose(res.channel("y_leader")[:, 0], want, rtol=1e-14, atol=1e-15)
+    assert res.status in ("ok", "singular", "diverged")

@@ -5,7 +5,7 @@ A follower that tracks the leader exactly has ``x_1 = y_0``; the chain of eq. (1
 every other state and the input: ``x_{j+1} = x_j' - h_j(xbar_j) - d_j(t)`` for j < n and
 ``u = (x_n' - h_n(xbar_n) - d_n(t)) / g_u``. :func:`demand_series` evaluates that inverse with
 the plant functions the compiled engine integrates (:func:`stppc.model.plant.nonlinearity`,
-:func:`stppc.model.plant.disturbance`, :func:`stppc.model.leader.leader_derivative`), read
+:func:`stppc.model.plant.disturbance`, :func:`stppc.model.leader.leader_signal`), read
 from the kernel arrays of a built problem (:class:`stppc.engine.problem.Problem`), so a plant
 without a closed-form inverse (``plant=chain3``) needs no second copy of its equations. The
 derivatives ``x_j'`` for j >= 2 are taken numerically (second-order central differences,
@@ -33,13 +33,12 @@ from ..engine.layout import (
     G_KCUB,
     G_KLIN,
     G_KSIN,
-    S_LAMP,
-    S_LOFF,
-    S_LOM,
-    S_LPH,
+    NLEADER,
+    S_LEADER,
+    S_LKIND,
 )
 from ..engine.problem import Problem
-from ..model.leader import leader_derivative
+from ..model.leader import leader_signal
 from ..model.plant import disturbance, nonlinearity
 
 __all__ = [
@@ -84,9 +83,9 @@ def demand_series(problem: Problem, b: int = 0, disturbances: bool = True,
     gains, agent, scen, dist = (problem.gains[b], problem.agent[b], problem.scen[b],
                                 problem.dist[b])
     n_agents, n = gains.shape[0], gains.shape[1]
-    lead = (scen[S_LAMP], scen[S_LOM], scen[S_LPH], scen[S_LOFF])
-    y0 = np.array([leader_derivative(tk, *lead, 0) for tk in t])
-    y0_dot = np.array([leader_derivative(tk, *lead, 1) for tk in t])
+    kind, lead = scen[S_LKIND], scen[S_LEADER:S_LEADER + NLEADER]
+    y0 = np.array([leader_signal(tk, kind, lead, 0) for tk in t])
+    y0_dot = np.array([leader_signal(tk, kind, lead, 1) for tk in t])
     u = np.empty((n_agents, t.size))
     done: dict[bytes, int] = {}  # followers with the same plant and disturbances: computed once
     for i in range(n_agents):

@@ -56,13 +56,12 @@ from ..engine.layout import (
     NA,
     NF,
     NG,
+    NLEADER,
     NS,
     S_AF,
     S_KAPPA,
-    S_LAMP,
-    S_LOFF,
-    S_LOM,
-    S_LPH,
+    S_LEADER,
+    S_LKIND,
     S_PTG,
     S_TA,
     S_TB,
@@ -73,6 +72,7 @@ from ..engine.problem import Problem
 from ..engine.simulate import IVP_METHODS, SOLVERS
 from ..errors import ConfigError
 from ..model import graph as graphmod
+from ..model import leader_family
 from ..model.auxiliary import AUX_TOP_READINGS
 from ..model.controller import ADAPTIVE_FORMS, THETA_PLACEMENTS
 from ..model.observer import OBSERVER_BASES
@@ -461,10 +461,12 @@ def build_problem(cfg: dict) -> Problem:
     scen = np.zeros(NS)
     scen[S_TA] = t_a
     scen[S_TB] = t_b
-    scen[S_LAMP] = number("leader.amplitude", lead.get("amplitude"))
-    scen[S_LOM] = number("leader.omega", lead.get("omega"))
-    scen[S_LPH] = number("leader.phase", lead.get("phase", 0.0))
-    scen[S_LOFF] = number("leader.offset", lead.get("offset", 0.0))
+    try:
+        kind, packed = leader_family.pack(dict(lead))
+    except ValueError as exc:  # (key, value, reason)
+        raise ConfigError(*exc.args) from None
+    scen[S_LKIND] = kind
+    scen[S_LEADER:S_LEADER + NLEADER] = packed
     scen[S_TP] = number("controller.T_p", ctl.get("T_p"), positive=True)
     gpt = number("controller.g_pt", ctl.get("g_pt"), positive=True)
     if not gpt < 1:

@@ -75,11 +75,19 @@ class TopologyConfig:
 
 @dataclass
 class LeaderConfig:
-    """The leader y_0 = amplitude sin(omega t + phase) (Section 4)."""
+    """The leader y_0 (:mod:`stppc.model.leader`): ``kind=sine`` (default, Section 4),
+    ``amplitude sin(omega t + phase) + offset``; ``kind=sines``, the sum over ``terms`` (1 to 4
+    of {amplitude, omega, phase}) plus ``offset``; ``kind=smooth_step``, ``offset + height
+    (1 + tanh((t - t_step) / tau)) / 2``."""
+    kind: str = "sine"
     amplitude: float = 1.5
     omega: float = 0.5
     phase: float = 0.0
     offset: float = 0.0
+    terms: list = field(default_factory=list)
+    height: float = 1.0
+    t_step: float = 5.0
+    tau: float = 1.0
 
 
 @dataclass

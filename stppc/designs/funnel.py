@@ -40,7 +40,7 @@ from numba import njit
 from ..errors import ConfigError
 from ..model import graph as graphmod
 from ..model import leader as leadermod
-from ..model import performance, plant
+from ..model import leader_family, performance, plant
 from . import keys
 from .base import Design
 
@@ -218,8 +218,11 @@ def feasibility(cfg: dict, n_grid: int = 20001) -> dict:
         g = graphmod.from_edges(n, topo["edges"], topo["pins"])
     delta = np.asarray(g.adjacency.sum(axis=1)).ravel() + g.pins
     t = np.linspace(0.0, float(cfg["solver"]["t_end"]), n_grid)
-    lp = (lead["amplitude"], lead["omega"], lead.get("phase", 0.0), lead.get("offset", 0.0))
-    y0, y1, y2 = (np.array([leadermod.leader_derivative.py_func(s, *lp, k) for s in t])
+    try:
+        kind, lp = leader_family.pack(dict(lead))
+    except ValueError as exc:  # (key, value, reason)
+        raise ConfigError(*exc.args) from None
+    y0, y1, y2 = (np.array([leadermod.leader_signal(s, kind, lp, k) for s in t])
                   for k in (0, 1, 2))
     demand = np.abs(y2 - (k_sin * np.sin(y0) + k_lin * y1 + k_cub * y1**3)).max()
     d2 = np.zeros(n)

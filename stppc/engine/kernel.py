@@ -86,13 +86,12 @@ from .layout import (
     G_TH0,
     G_X0,
     GAIN,
+    NLEADER,
     NSC,
     S_AF,
     S_KAPPA,
-    S_LAMP,
-    S_LOFF,
-    S_LOM,
-    S_LPH,
+    S_LEADER,
+    S_LKIND,
     S_PTG,
     S_TA,
     S_TB,
@@ -136,7 +135,7 @@ __all__ = [
     "lcppc_performance",
     "lcppc_transformed",
     "lcppc_virtual",
-    "leader_derivative",
+    "leader_signal",
     "nonlinearity",
     "observe_flat",
     "observer_estimate",
@@ -190,7 +189,7 @@ lcppc_normalized = _inline(lcppc.normalized_error)
 lcppc_performance = _inline(lcppc.performance_function)
 lcppc_transformed = _inline(lcppc.transformed_error)
 lcppc_virtual = _inline(lcppc.virtual_control)
-leader_derivative = _inline(leader.leader_derivative)
+leader_signal = _inline(leader.leader_signal)
 observer_estimate = _inline(observer.observer_estimate)
 observer_rate = _inline(observer.observer_rate)
 barrier_partials = _inline(performance.barrier_partials)
@@ -283,7 +282,7 @@ def time_terms(t, agent, scen, flags, dist, shared, tt):
         T, Td = 1.0, 0.0
     tt[TT_T] = T
     tt[TT_TD] = Td
-    tt[TT_Y0] = leader_derivative(t, scen[S_LAMP], scen[S_LOM], scen[S_LPH], scen[S_LOFF], 0)
+    tt[TT_Y0] = leader_signal(t, scen[S_LKIND], scen[S_LEADER:S_LEADER + NLEADER], 0)
     if shared[0] != 0:
         F, Fd = _bound(t, agent[0, A_F0], agent[0, A_FINF], flags[F_CTRL], scen[S_TB],
                        flags[F_FFORM], scen[S_AF], scen[S_TP], scen[S_KAPPA], scen[S_RHOL])
@@ -407,7 +406,7 @@ def _rhs(t, tt, shared, Y, ys, yv, yc, dX, KS, upd, h_upd, out, ns, want_obs, ga
             # ---- design funnel (stppc.designs.funnel): e = zeta, e' from the stage input's x_2
             # of every agent (yv[2], not Y[ys], whose rows before i already hold the next
             # stage); error funnel 1/phi_0 = F, derivative funnel 1/phi_1 = psi_1; Q records e, e'
-            y0d = leader_derivative(t, scen[S_LAMP], scen[S_LOM], scen[S_LPH], scen[S_LOFF], 1)
+            y0d = leader_signal(t, scen[S_LKIND], scen[S_LEADER:S_LEADER + NLEADER], 1)
             x2_i = yv[2, i]
             acc2 = 0.0
             for k in range(indptr[i], indptr[i + 1]):

@@ -10,6 +10,8 @@ compiler.
 from __future__ import annotations
 
 from ..designs import BENCHMARKED, REGISTRY
+from ..model.leader_family import P_OFFSET
+from ..model.leader_family import PARAMS as LEADER_PARAMS
 
 __all__ = [
     "AGENT_COLUMNS",
@@ -56,6 +58,7 @@ __all__ = [
     "NBLK",
     "NF",
     "NG",
+    "NLEADER",
     "NS",
     "NSC",
     "NST",
@@ -72,6 +75,8 @@ __all__ = [
     "S_AF",
     "S_KAPPA",
     "S_LAMP",
+    "S_LEADER",
+    "S_LKIND",
     "S_LOFF",
     "S_LOM",
     "S_LPH",
@@ -97,8 +102,8 @@ AGENT_COLUMNS = ("tau", "beta", "F_0", "F_inf", "u_min", "u_max", "input_gain", 
                  "fault_bias")
 #: Columns of ``scen[b, :]``: times, the leader, the shared bound and ptftc's terms (used by
 #: the shared block), then each design's own.
-CORE_SCEN = ("T_a", "T_b", "leader_amplitude", "leader_omega", "leader_phase",
-             "leader_offset", "T_p", "g_pt", "kappa", "a_F")
+CORE_SCEN = ("T_a", "T_b", "leader_kind", *(f"leader_{c}" for c in LEADER_PARAMS),
+             "T_p", "g_pt", "kappa", "a_F")
 SCEN_COLUMNS = CORE_SCEN + tuple(c for d in REGISTRY for c in d.scen)
 #: Columns of ``flags[b, :]`` (int64): the design's code, STPPC's switches and readings, then
 #: each design's own.
@@ -116,8 +121,13 @@ NG, NA, NS, NF = len(GAIN), len(AGENT), len(SCEN), len(FLAG)
  G_TH0) = (GAIN[c] for c in CORE_GAINS)
 (A_TAU, A_BETA, A_F0, A_FINF, A_UMIN, A_UMAX, A_GU, A_RHO,
  A_UBAR) = (AGENT[c] for c in AGENT_COLUMNS)
-(S_TA, S_TB, S_LAMP, S_LOM, S_LPH, S_LOFF, S_TP, S_PTG, S_KAPPA,
- S_AF) = (SCEN[c] for c in CORE_SCEN)
+(S_TA, S_TB, S_LKIND, S_TP, S_PTG, S_KAPPA, S_AF) = (
+    SCEN[c] for c in ("T_a", "T_b", "leader_kind", "T_p", "g_pt", "kappa", "a_F"))
+#: The leader's packed parameters (:data:`stppc.model.leader_family.PARAMS`) are
+#: ``scen[S_LEADER:S_LEADER + NLEADER]``; the first term's amplitude, frequency, phase and the
+#: offset (the paper's sinusoid) also by name.
+S_LEADER, NLEADER = SCEN[f"leader_{LEADER_PARAMS[0]}"], len(LEADER_PARAMS)
+S_LAMP, S_LOM, S_LPH, S_LOFF = S_LEADER, S_LEADER + 1, S_LEADER + 2, S_LEADER + P_OFFSET
 (F_CTRL, F_OBS, F_AUX, F_SHIFT, F_AUXTOP, F_OBSBASE, F_THETA, F_ADAPT,
  F_FFORM) = (FLAG[c] for c in CORE_FLAGS)
 
