@@ -9,13 +9,14 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness lint clean mutants
+.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness tradeoff lint clean mutants
 
 help:
 	@echo "make reproduce  - run every stage of the paper reproduction (NAME=, ARGS=, FORCE=1)"
 	@echo "make test       - run the test suite (TEST_WORKERS=2)"
 	@echo "make test-fast  - the unit tests only (equations, metrics, claims)"
 	@echo "make bench      - benchmarks -> results/bench.parquet"
+	@echo "make tradeoff   - STPPC's auxiliary-system rates b_l x b_u, the full grid -> results/paper/tradeoff_full"
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python >= 3.11 needed)"; exit 1; }
@@ -26,7 +27,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# simulate, compare, ablate, robustness, figures, report in one process; unchanged stages are
+# simulate, compare, ablate, robustness, tradeoff, figures, report in one process; unchanged stages are
 # reused. Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25";
 # for one stage only: ARGS="compare:baseline.T_p=2.5 figures:dpi=300". NAME=umax25 keeps the
 # run apart (results/umax25/, reports/build/umax25/); a result set built with other overrides
@@ -70,6 +71,12 @@ golden: $(STAMP)
 # quick look: make robustness ARGS="robustness.samples=64"
 robustness: $(STAMP)
 	$(PY) -m pipelines.robustness out_dir=results/paper/robustness_full $(ARGS)
+
+# STPPC's own trade-off (conf/tradeoff.yaml): the auxiliary system's rates b_l x b_u of eq. (9)
+# at the robustness design's points; the figures and the report show it instead of the reduced
+# sweep of make reproduce
+tradeoff: $(STAMP)
+	$(PY) -m pipelines.tradeoff out_dir=results/paper/tradeoff_full $(ARGS)
 
 figures: $(STAMP)
 	$(PY) -m pipelines.figures $(ARGS)

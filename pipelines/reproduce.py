@@ -7,8 +7,9 @@ exactly as its own entry point would, so results are shared with the stand-alone
 2. compare   -> ``<results>/compare/``   (STPPC against the baseline; metrics and claims)
 3. ablate    -> ``<results>/ablate/``    (the standard ablation set, ``ablation_summary``)
 4. robustness -> ``<results>/robustness/`` (a reduced Sobol design over the unknowns)
-5. figures   -> ``<build>/figures/``     (fig1..fig8 and extras, PNG and PDF)
-6. report    -> ``<build>/report.html``  (and its record ``report.json``)
+5. tradeoff  -> ``<results>/tradeoff/``  (a reduced sweep of STPPC's auxiliary-system rates)
+6. figures   -> ``<build>/figures/``     (fig1..fig8 and extras, PNG and PDF)
+7. report    -> ``<build>/report.html``  (and its record ``report.json``)
 
 ``<results>`` is ``results/paper`` and ``<build>`` ``reports/build`` by default; ``--name NAME``
 makes them ``results/NAME`` and ``reports/build/NAME`` (a named result set, kept apart from the
@@ -43,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import importlib
 import os
 import re
 import sys
@@ -73,6 +75,7 @@ from stppc.stages.provenance import (  # noqa: F401  (the driver's names, re-exp
     DRIVER_DEFAULTS,
     PATH_KEYS,
     REDUCED_ROBUSTNESS,
+    REDUCED_TRADEOFF,
     SIM_STAGES,
     STAGES,
     _code_columns,
@@ -113,7 +116,7 @@ def hydra_session():
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    for stage in ("compare", "robustness"):  # their modules register their schemas
+    for stage in ("compare", "robustness", "tradeoff"):  # their modules register their schemas
         if _stage_present(stage):
             __import__(f"pipelines.{stage}")
     if GlobalHydra.instance().is_initialized():
@@ -307,23 +310,31 @@ def run_report(ctx: Context) -> Outcome:
                    {"scenario": rec.get("scenario")})
 
 
-def run_robustness(ctx: Context) -> Outcome:
-    missing = _missing("robustness", "robustness tables")
+def _schema_stage(ctx: Context, stage: str, lacks: str) -> Outcome:
+    """A simulation stage whose entry point registers its schema with Hydra (robustness,
+    tradeoff): imported first, the stage function ``stppc.stages.<stage>.<stage>_stage``."""
+    missing = _missing(stage, lacks)
     if missing:
         return missing
-    import pipelines.robustness  # noqa: F401  (registers the robustness schema with Hydra)
+    importlib.import_module(f"pipelines.{stage}")  # registers the stage's schema with Hydra
 
     def load():
         # deferred: loads the compiled engine (numba); not needed before the stage runs
-        from stppc.stages import robustness
+        return getattr(importlib.import_module(f"stppc.stages.{stage}"), f"{stage}_stage")
 
-        return robustness.robustness_stage
+    return _sim_stage(ctx, stage, load)
 
-    return _sim_stage(ctx, "robustness", load)
+
+def run_robustness(ctx: Context) -> Outcome:
+    return _schema_stage(ctx, "robustness", "robustness tables")
+
+
+def run_tradeoff(ctx: Context) -> Outcome:
+    return _schema_stage(ctx, "tradeoff", "tradeoff tables")
 
 
 RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablate,
-           "robustness": run_robustness,
+           "robustness": run_robustness, "tradeoff": run_tradeoff,
            "figures": run_figures, "report": run_report}
 
 

@@ -27,6 +27,7 @@ KEYED = {
     "compare": ("compare", tracking.config_hash),
     "ablate": ("ablate", tracking.config_hash),
     "robustness": ("robustness", tracking.config_hash),
+    "tradeoff": ("tradeoff", tracking.config_hash),
 }
 #: Keys deliberately outside every computing stage's key: where output goes and how the run
 #: is done, not what is computed (:data:`stppc.store.tracking.NON_SEMANTIC_KEYS`). Written out here,
@@ -36,7 +37,10 @@ NOT_KEYED = {"out_dir", "force", "results_root", "progress",
 #: Keys of the check stage outside its key (:func:`stppc.analysis.gate.scenario_hash` keys the
 #: scenario the golden file holds): which golden file to read and whether to rewrite it.
 CHECK_NOT_KEYED = {"gate.golden", "gate.mode"}
-GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
+#: The config groups of the simulation config (``sobol`` holds the robustness stage's design
+#: points, the ``robustness`` node its config and the tradeoff config share: not a group of the
+#: simulation config; its leaves are covered through those two stages' keys).
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name not in ("hydra", "sobol"))
 
 
 def _register():
@@ -175,7 +179,7 @@ def _off_default(group: str) -> str:
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("stage", ["compare", "ablate", "robustness"])
+@pytest.mark.parametrize("stage", ["compare", "ablate", "robustness", "tradeoff"])
 def test_a_group_choice_changes_every_stages_key(session, stage):
     """The other stages compose the same groups: one option off the default per group (the
     one that is off the default of the simulation config), composed once per stage."""
@@ -213,7 +217,7 @@ def test_configs_hashing_alike_are_not_reusable_across_stages(session, tmp_path)
     tracking.tracked_run("simulate", sim, out, produce)
     assert tracking.reusable(out, sim, stage="simulate") is not None
     assert tracking.reusable(out, abl, stage="ablate") is None
-    for stage in ("ablate", "compare", "robustness"):
+    for stage in ("ablate", "compare", "robustness", "tradeoff"):
         assert tracking.reusable(out, sim, stage=stage) is None
 
 

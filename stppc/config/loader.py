@@ -54,6 +54,7 @@ SCHEMAS = {
     "stppc_schema": ("stppc.config.schema", "StppcConfig"),
     "compare_schema": ("stppc.analysis.comparison", "CompareConfig"),
     "robustness_schema": ("stppc.analysis.robustness", "RobustnessConfig"),
+    "tradeoff_schema": ("stppc.analysis.tradeoff", "TradeoffConfig"),
 }
 #: Config names whose root is a plain mapping: checked against these schemas (by name).
 UNTYPED = ("figures", "report")
@@ -239,7 +240,7 @@ def check(cfg: dict) -> None:
             build_problem(run_cfg)
         return
     sim = {k: copy.deepcopy(v) for k, v in cfg.items()
-           if k not in ("baseline", "claims", "robustness")}
+           if k not in ("baseline", "claims", "robustness", "tradeoff")}
     build_problem(sim)
     build_problem({**sim, "controller": copy.deepcopy(cfg["baseline"])})
 

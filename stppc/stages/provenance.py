@@ -12,25 +12,31 @@ import json
 from pathlib import Path
 
 from ..config import loader
-from ..store.commit import robustness_run
+from ..store.commit import robustness_run, tradeoff_run
 from ..store.tracking import NON_SEMANTIC_KEYS, semantic_overrides
 
-__all__ = ["CONFIG_NAME", "DRIVER_DEFAULTS", "PATH_KEYS", "REDUCED_ROBUSTNESS", "SIM_STAGES",
+__all__ = ["CONFIG_NAME", "DRIVER_DEFAULTS", "PATH_KEYS", "REDUCED_ROBUSTNESS",
+           "REDUCED_TRADEOFF", "SIM_STAGES",
            "STAGES", "args_text", "differences", "flatten", "provenance", "read_record",
            "recorded_overrides", "reference_config"]
 
 CONF_DIR = loader.CONF_DIR
-STAGES = ("simulate", "compare", "ablate", "robustness", "figures", "report")
-SIM_STAGES = ("simulate", "compare", "ablate", "robustness")
+STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff", "figures", "report")
+SIM_STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff")
 #: the reduced robustness design that make reproduce runs (make robustness runs the full one)
 REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
                       "robustness.calibration.maxiter=8"]
+#: the reduced sweep of STPPC's auxiliary-system rates that make reproduce runs (make tradeoff
+#: runs the full grid): 3 x 3 tunings at the first 32 points of the robustness design
+REDUCED_TRADEOFF = ["tradeoff.b_l=[0.5,2.0,10.0]", "tradeoff.b_u=[0.5,2.0,10.0]",
+                    "robustness.samples=32"]
 #: Overrides the driver itself gives a stage (part of its default, not the user's): a user
 #: override of the same key replaces them.
-DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS}
+DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS, "tradeoff": REDUCED_TRADEOFF}
 #: The Hydra config each stage composes.
 CONFIG_NAME = {"simulate": "config", "compare": "compare", "ablate": "ablate",
-               "robustness": "robustness", "figures": "figures", "report": "report"}
+               "robustness": "robustness", "tradeoff": "tradeoff", "figures": "figures",
+               "report": "report"}
 #: Keys of the figures and report configs that only say where files are or how long to wait:
 #: not a difference from the paper scenario worth reporting.
 PATH_KEYS = ("results", "figures", "out", "out_dir", "notebook", "reconstruction", "bench",
@@ -137,7 +143,7 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
         ``paper``: True when no computing stage differs from its default; ``args``: the
         recorded overrides as ``make reproduce ARGS`` (``STAGE:key=value`` for a single
         stage); ``stages``: one row per stage (simulate, compare, ablate, robustness,
-        figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
+        tradeoff, figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
         ``value``, ``default``), config hash and code version.
     """
     r, fig = Path(results), Path(figures)
@@ -148,6 +154,9 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     full = rb.name == "robustness_full"  # make robustness: no reduced-design defaults
     rows.append(_run_row("robustness", rb, read_record(rb / "run.json"),
                          () if full else None))
+    tr = tradeoff_run(r) or r / "tradeoff"
+    rows.append(_run_row("tradeoff", tr, read_record(tr / "run.json"),
+                         () if tr.name == "tradeoff_full" else None))
     rows.append(_figures_row(fig, read_record(fig / "run.json")))
     rows.append(_report_row(report_cfg))
     scenario = [x for x in rows if x["stage"] in SIM_STAGES]

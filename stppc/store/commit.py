@@ -120,6 +120,7 @@ __all__ = [
     "strays",
     "swap_in",
     "tidy",
+    "tradeoff_run",
     "verified_run",
     "verify",
 ]
@@ -128,6 +129,9 @@ RECORD_NAME = "run.json"
 #: The robustness stage's runs in a result set, the preferred first: the full design of
 #: ``make robustness`` (``robustness_full/``), then the reduced one of ``make reproduce``.
 ROBUSTNESS_RUNS = ("robustness_full", "robustness")
+#: The tradeoff stage's runs, the same way: the full grid of ``make tradeoff``
+#: (``tradeoff_full/``), then the reduced sweep of ``make reproduce``.
+TRADEOFF_RUNS = ("tradeoff_full", "tradeoff")
 SIDECAR_SUFFIX = ".stppc"
 LOCK_NAME = "lock"
 SWEEP_LOCK_NAME = "sweep.lock"
@@ -925,16 +929,28 @@ def robustness_run(results) -> Path | None:
         When the chosen run does not verify (:func:`verify`) or is a run of another stage:
         the message names the file and why, ``run_dir`` is the chosen run.
     """
-    for name in ROBUSTNESS_RUNS:
+    return _shown_run(results, ROBUSTNESS_RUNS, "robustness")
+
+
+def tradeoff_run(results) -> Path | None:
+    """The tradeoff run of the result set ``results`` that its readers show: the first of
+    :data:`TRADEOFF_RUNS` that is not absent (``tradeoff_full/`` of ``make tradeoff``, else
+    the reduced ``tradeoff/``), by the rule of :func:`robustness_run`; None when neither holds
+    anything. Raises :class:`RunDamaged` when the chosen run does not verify."""
+    return _shown_run(results, TRADEOFF_RUNS, "tradeoff")
+
+
+def _shown_run(results, names, stage: str) -> Path | None:
+    for name in names:
         run_dir = Path(results) / name
         state, rec, why = run_state(run_dir)
         if state == "absent":
             continue
         if state == "damaged":
             raise RunDamaged(why, run_dir)
-        if state == "ok" and rec.get("stage") not in (None, "robustness"):
+        if state == "ok" and rec.get("stage") not in (None, stage):
             raise RunDamaged(f"{run_dir / RECORD_NAME}: a run of the {rec.get('stage')} "
-                             "stage, not of robustness", run_dir)
+                             f"stage, not of {stage}", run_dir)
         return run_dir
     return None
 
