@@ -46,6 +46,7 @@ from IPython.display import HTML, Markdown, display
 from stppc.store import commit as store
 from stppc.store import tracking
 from stppc.viz.figures import CAPTIONS as CAPTION  # the paper's figure captions, verbatim
+from stppc.viz.figures import TRADEOFF_CAPTION
 
 pd.set_option("display.max_rows", 200)
 R, FIG = Path(RESULTS), Path(FIGURES)
@@ -383,7 +384,8 @@ for k in range(1, 9):
 
 # %%
 extras = [p for p in sorted(FIG.glob("extra_*.png"))
-          if not p.stem.startswith(("extra_designs_", "extra_demand"))] if FIG_OK else []
+          if not p.stem.startswith(("extra_designs_", "extra_demand", "extra_tradeoff"))
+          ] if FIG_OK else []
 if not FIG_OK:
     display(HTML(damaged_box(BROKEN[FIG])))
 elif not extras:
@@ -840,6 +842,109 @@ display(HTML(designs_figure(
     "(solid) and without (dashed) the disturbances, against u_min and u_max; shaded: beyond a "
     "limit with the disturbances (compare stage: demand.parquet, demand_intervals.parquet).",
     "compare")))
+
+# %% [markdown]
+# ### STPPC's own trade-off
+#
+# How fast the auxiliary system of eq. (9) lets the bounds relax after a saturation episode is
+# set by its rates b_{j,l}, b_{j,u}, its only design parameters (the top of the chain has fixed
+# coefficients). The tradeoff stage (`tradeoff.parquet`, `tradeoff_runs.parquet`) runs STPPC
+# with b_l and b_u on a grid, each the same for every order j, at the robustness design's points
+# (the same sampling and seed: `sample` joins with `robustness_design_points.parquet`) and the
+# paper scenario, beside the other designs, which have no auxiliary system and run once per point.
+# Criteria: completion (fraction of the points run to the end, binomial interval), the median
+# RMS tracking error after T_b (worst follower) over the completed points and over the points
+# where every design completed, and the median widest bound half-width after T_a. `make
+# reproduce` runs a reduced sweep; `make tradeoff` the full grid (`tradeoff_full/`).
+
+# %%
+try:  # make tradeoff's full grid when it is there, else make reproduce's (as the figures)
+    TB = store.tradeoff_run(R) or R / "tradeoff"
+except store.RunDamaged as exc:  # its section says so in red, never shows the other run
+    TB = exc.run_dir
+    _STATES[TB] = ("damaged", None, str(exc))
+    BROKEN[TB] = str(exc)
+tsum = load("tradeoff.parquet", TB)
+truns = load("tradeoff_runs.parquet", TB)
+
+
+def tuning_text(r):
+    """One tuning's criteria as text."""
+    return (f"b_l = {r.b_l:g}, b_u = {r.b_u:g}: completion {r.completion:.3f} "
+            f"[{r.completion_ci_low:.3f}, {r.completion_ci_high:.3f}] ({int(r.completed)} of "
+            f"{int(r.n)}), median RMS {fmt(r.rms_median)} ({int(r.rms_n)} completed points; "
+            f"{fmt(r.rms_common_median)} on {int(r.rms_common_n)} common points), median "
+            f"half-width {fmt(r.halfwidth_median)}")
+
+
+def tradeoff_text():
+    """What tradeoff.parquet and tradeoff_runs.parquet say, sentence by sentence."""
+    paper = tsum[tsum["paper"]].iloc[0]
+    conf, method = paper["confidence"], paper["ci_method"]
+    common = truns[truns["every_design_completes"] & (truns["design"] == "sobol")]
+    k = int(common["sample"].nunique())
+    out = [(f"{len(tsum)} tunings at {int(paper['n'])} Sobol points of `{TB.name}/` "
+           f"({conf:.0%} {method} intervals; RMS in the units of y, worst follower).")]
+    out.append("The paper's tuning: " + tuning_text(paper) + "; on the paper scenario "
+               f"{paper['scenario_status']}, RMS {fmt(paper['scenario_rms'])}.")
+    front = tsum[tsum["pareto"]].sort_values("completion", ascending=False)
+    out.append(f"The Pareto front ({len(front)} tunings"
+               + (", the paper's among them" if bool(paper["pareto"]) else
+                  ", the paper's not among them") + "): "
+               + "; ".join(tuning_text(r) for r in front.itertuples()) + ".")
+    keep = tsum[(tsum["completed"] >= paper["completed"]) & tsum["rms_median"].notna()]
+    best = keep.loc[keep["rms_median"].idxmin()] if len(keep) else None
+    if best is None or bool(best["paper"]):
+        out.append("No other tuning completes at least as many points with a lower median RMS "
+                   "than the paper's.")
+    else:
+        out.append(f"Retuned to b_l = {best['b_l']:g}, b_u = {best['b_u']:g}, STPPC completes "
+                   f"{int(best['completed'])} of {int(best['n'])} points (the paper's tuning "
+                   f"{int(paper['completed'])}) with a median RMS of {fmt(best['rms_median'])} "
+                   f"against {fmt(paper['rms_median'])}, "
+                   f"{best['rms_median'] / paper['rms_median']:.2f} times the paper's; its "
+                   f"median half-width is {fmt(best['halfwidth_median'])} against "
+                   f"{fmt(paper['halfwidth_median'])}.")
+    if k == 0:
+        out.append("No Sobol point of this sweep has every design completed, so the RMS is not "
+                   "compared with the other designs on common points.")
+    else:
+        others = (common[common["tuning"] == -1].groupby("controller", sort=False)["rms"]
+                  .median())
+        line = (f"On the {k} point{'s' if k > 1 else ''} where every design completed "
+                "(STPPC at the paper's tuning), the median RMS of the other designs is "
+                + and_list(f"`{c}` {fmt(v)}" for c, v in others.items())
+                + f"; STPPC's is {fmt(paper['rms_common_median'])} at the paper's tuning")
+        if best is not None and not bool(best["paper"]):
+            line += (f" and {fmt(best['rms_common_median'])} retuned (on "
+                     f"{int(best['rms_common_n'])} of those points)")
+        out.append(line + ".")
+    rpts = load("robustness_design_points.parquet", RB)
+    if rpts is not None:
+        a = rpts[(rpts["controller"] == "stppc")].set_index("sample")["status"]
+        b = truns[truns["paper"]].set_index("sample")["status"]
+        both = a.index.intersection(b.index)
+        same = int((a[both] == b[both]).sum())
+        out.append(f"Joined on `sample` with `{RB.name}/robustness_design_points.parquet`: at "
+                   f"{len(both)} shared points the paper tuning's status equals the robustness "
+                   f"stage's STPPC run at {same}.")
+    return " ".join(out)
+
+
+if TB in BROKEN:
+    display(HTML(damaged_box(BROKEN[TB])))
+elif tsum is None or truns is None:
+    display(HTML(missing_box(f"{TB.name}/tradeoff.parquet (run make reproduce or make "
+                             "tradeoff)")))
+else:
+    display(HTML(diff_box("tradeoff", "This section")))
+    cols = ["b_l", "b_u", "paper", "pareto", "completion", "completion_ci_low",
+            "completion_ci_high", "rms_median", "rms_common_median", "rms_common_n",
+            "halfwidth_median", "scenario_status"]
+    display(HTML(tsum[tsum["pareto"] | tsum["paper"]][cols].map(fmt)
+                 .to_html(index=False, table_id="tradeoff-front")))
+    display(Markdown(tradeoff_text()))
+display(HTML(designs_figure("extra_tradeoff", TRADEOFF_CAPTION, "tradeoff")))
 
 # %% [markdown]
 # ## Reconstruction choices and assumptions register

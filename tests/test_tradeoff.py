@@ -201,3 +201,102 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, override):
     assert len(lines) == 1 and lines[0].startswith("error:"), r.stderr
     assert override.split("=")[0] in lines[0]
     assert not out.exists() and not any(tmp_path.iterdir())
+
+
+# ----------------------------------------------------------------------------- the report
+def _synthetic_runs() -> tuple[pd.DataFrame, pd.DataFrame]:
+    """runs of two tunings (the paper's completes 3 of 4 points, 2/2 all 4 and more
+    accurately) and two other designs (lcppc completes points 0 and 1 only)."""
+    tune = pd.DataFrame({"tuning": [0, 1], "b_l": [0.5, 2.0], "b_u": [0.5, 2.0],
+                         "paper": [True, False]})
+    rms = {0: [0.06, 0.05, 0.07, None], 1: [0.03, 0.02, 0.04, 0.05]}
+    other = {"awbs": [0.02, 0.022, 0.024, 0.026], "lcppc": [0.025, 0.027, None, None]}
+    rows = []
+
+    def row(tuning, ctrl, b, paper, sample, value):
+        done = value is not None
+        rows.append({"tuning": tuning, "controller": ctrl, "b_l": b, "b_u": b, "paper": paper,
+                     "sample": sample, "design": "default" if sample < 0 else "sobol",
+                     "status": "ok" if done else "singular", "completes": done,
+                     "inside_bounds": done, "converged": False,
+                     "rms": value if done else math.nan, "rms_zeta": math.nan,
+                     "halfwidth": 10.0 / (2 + tuning) if done else math.nan})
+
+    for t in tune.itertuples():
+        for s, v in zip([-1, 0, 1, 2, 3], [0.1, *rms[t.tuning]]):
+            row(t.tuning, "stppc", t.b_l, t.paper, s, v)
+    for ctrl, vals in other.items():
+        for s, v in zip([-1, 0, 1, 2, 3], [0.02, *vals]):
+            row(-1, ctrl, math.nan, False, s, v)
+    runs = pd.DataFrame(rows)
+    runs["every_design_completes"] = runs["sample"].map(tr.common_points(runs))
+    return runs[list(tr.RUN_COLUMNS)], tr.summarise(runs, tune)
+
+
+def test_summarise_counts_the_common_points_and_flags_the_front():
+    runs, summ = _synthetic_runs()
+    assert sorted(s for s, ok in tr.common_points(runs).items() if ok) == [-1, 0, 1]
+    p, r = summ.iloc[0], summ.iloc[1]
+    assert (p.completed, r.completed, p.n) == (3, 4, 4)
+    assert p.rms_median == pytest.approx(0.06) and r.rms_median == pytest.approx(0.035)
+    assert p.rms_common_median == pytest.approx(0.055) and r.rms_common_n == 2
+    assert summ["pareto"].tolist() == [False, True] and summ["paper"].tolist() == [True, False]
+    assert p.scenario_status == "ok" and p.scenario_rms == pytest.approx(0.1)
+
+
+def test_report_subsection_is_computed_from_the_tables(tmp_path):
+    import re
+
+    from pipelines import reproduce
+    from stppc.stages.report import report_stage
+    from tests.stage_configs import commit_run
+
+    runs, summ = _synthetic_runs()
+    res, out = tmp_path / "results", tmp_path / "build" / "report.html"
+    commit_run(res / "tradeoff", {"stage": "tradeoff", "status": "ok"},
+               {"tradeoff_runs.parquet": runs, "tradeoff.parquet": summ})
+    with reproduce.hydra_session():
+        sim = reproduce.reference_config("simulate")
+    commit_run(res / "simulate", {"stage": "simulate", "status": "ok", "config": sim,
+                                  "overrides": []})
+    report_stage(compose_stage("report", [
+        f"results={res}", f"figures={tmp_path / 'figures'}", f"out={out}",
+        f"bench={tmp_path / 'bench.parquet'}"]))
+    page = out.read_text()
+    text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", page))
+    sec = text[text.index("STPPC's own trade-off"):]
+    assert 'id="tradeoff-front"' in page
+    assert "2 tunings at 4 Sobol points of `tradeoff/`" in sec or \
+        "2 tunings at 4 Sobol points of tradeoff/" in sec
+    assert "Retuned to b_l = 2, b_u = 2, STPPC completes 4 of 4 points (the paper's tuning 3)" \
+        in sec
+    assert "median RMS of 0.035 against 0.06, 0.58 times the paper's" in sec
+    assert "On the 2 points where every design completed" in sec
+    assert "awbs 0.021" in sec.replace("`", "") and "lcppc 0.026" in sec.replace("`", "")
+    assert "STPPC's is 0.055 at the paper's tuning and 0.025 retuned (on 2 of those points)" \
+        in sec
+    assert "the paper's not among them" in sec
+
+
+def test_figures_stage_draws_the_tradeoff_figure_from_the_shown_run(tmp_path):
+    """``extra_tradeoff`` from tradeoff.parquet only: the reduced run, or the full grid of
+    ``make tradeoff`` when that is there; the Pareto front and the paper's tuning drawn."""
+    from stppc.stages import figures as figstage
+    from tests.stage_configs import commit_run
+
+    runs, summ = _synthetic_runs()
+    res = tmp_path / "results"
+    figs, missing = figstage.draw(res)
+    assert "extra_tradeoff" not in figs and "tradeoff" in missing["extra_tradeoff"]
+    commit_run(res / "tradeoff", {"stage": "tradeoff", "status": "ok"},
+               {"tradeoff.parquet": summ, "tradeoff_runs.parquet": runs})
+    figs, missing = figstage.draw(res)
+    assert "extra_tradeoff" in figs and "extra_tradeoff" not in missing
+    gids = {a.get_gid() for ax in figs["extra_tradeoff"].axes for a in ax.get_children()}
+    assert {"pareto", "paper", "tuning"} <= gids
+    full = summ.assign(b_l=summ["b_l"] * 10)  # another grid in tradeoff_full/
+    commit_run(res / "tradeoff_full", {"stage": "tradeoff", "status": "ok"},
+               {"tradeoff.parquet": full, "tradeoff_runs.parquet": runs})
+    figs, _ = figstage.draw(res)
+    labels = {t.get_text() for t in figs["extra_tradeoff"].axes[0].texts}
+    assert "20/2" in labels and "2/2" not in labels

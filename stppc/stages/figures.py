@@ -9,7 +9,8 @@ saturation-handling designs: ``extra_designs_tracking`` from the compare stage's
 ``designs.parquet`` and ``design_trajectories.parquet``, ``extra_designs_rms`` from the
 robustness stage's ``robustness_design_points.parquet``, of the run
 :func:`stppc.store.commit.robustness_run` picks: ``robustness_full/`` when anything is there,
-else ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
+else ``robustness/``; ``extra_tradeoff`` from the tradeoff stage's ``tradeoff.parquet``, of
+``tradeoff_full/`` or ``tradeoff/`` by the same rule) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
 ``out_dir/run.json``. Every input is read through the store's verified-read path
 (:func:`stppc.store.commit.read_table`): an input run that is there but does not verify stops the
 stage with one line naming the file and why (exit 1), and nothing is drawn.
@@ -61,12 +62,15 @@ INPUTS = {
                 "compare/design_trajectories.parquet"),
     "robustness_designs": ("robustness/robustness_design_points.parquet",),
     "robustness_full_designs": ("robustness_full/robustness_design_points.parquet",),
+    "tradeoff": ("tradeoff/tradeoff.parquet",),
+    "tradeoff_full": ("tradeoff_full/tradeoff.parquet",),
 }
 #: Which figures need which inputs.
 NEEDS = {"fig1": "simulate", "fig2": "simulate", "fig3": "simulate", "fig4": "simulate",
          "fig5": "simulate", "fig6": "compare", "fig7": "simulate", "fig8": "simulate",
          "extra_claims": "claims", "extra_ablation": "ablate", "extra_demand": "demand",
-         "extra_designs_tracking": "designs", "extra_designs_rms": "robustness_designs"}
+         "extra_designs_tracking": "designs", "extra_designs_rms": "robustness_designs",
+         "extra_tradeoff": "tradeoff"}
 #: Metrics of the ablation summary drawn as extra figures (when present).
 ABLATION_METRICS = ("max_abs_zeta_after_T_b", "rms_tracking_error_after_T_b",
                     "singularity_time", "obs_nrmse_2", "peak_abs_U_1", "growth_ratio_aux")
@@ -97,7 +101,8 @@ def input_paths(results) -> dict:
 #: The run directory (under ``results``) each input group belongs to.
 RUN_OF = {"simulate": "simulate", "compare": "compare", "metrics": "compare",
           "claims": "compare", "ablate": "ablate", "designs": "compare", "demand": "compare",
-          "robustness_designs": "robustness", "robustness_full_designs": "robustness_full"}
+          "robustness_designs": "robustness", "robustness_full_designs": "robustness_full",
+          "tradeoff": "tradeoff", "tradeoff_full": "tradeoff_full"}
 #: The input group of ``robustness_design_points.parquet`` of each robustness run.
 DESIGN_POINTS_OF = {"robustness": "robustness_designs",
                     "robustness_full": "robustness_full_designs"}
@@ -108,7 +113,8 @@ DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
 
 #: The stage each run directory under ``results`` must have been written by.
 STAGE_OF = {"simulate": "simulate", "compare": "compare", "ablate": "ablate",
-            "robustness": "robustness", "robustness_full": "robustness"}
+            "robustness": "robustness", "robustness_full": "robustness",
+            "tradeoff": "tradeoff", "tradeoff_full": "tradeoff"}
 
 
 def run_states(results) -> dict:
@@ -309,6 +315,14 @@ def draw(results) -> tuple[dict, dict]:
         missing.pop("extra_designs_rms", None)
     elif rb is not None:
         missing["extra_designs_rms"] = bad[DESIGN_POINTS_OF[rb.name]]
+    tr = store.tradeoff_run(r)  # as robustness_run: tradeoff_full/ when present
+    if tr is not None and have[tr.name]:
+        tab = table(tr.name, "tradeoff.parquet")
+        figs["extra_tradeoff"] = figures.fig_tradeoff(
+            tab, unit=_units(recs[tr.name].get("config") or {"plant": {}}).get("y", "rad"))
+        missing.pop("extra_tradeoff", None)
+    elif tr is not None:
+        missing["extra_tradeoff"] = bad[tr.name]
     if have["demand"]:
         cfg_ = recs["compare"].get("config") or {"plant": {}}
         figs["extra_demand"] = figures.fig_demand(table("compare", "demand.parquet"),

@@ -46,6 +46,7 @@ __all__ = [
     "SAT_COLOR",
     "SING_COLOR",
     "STYLE",
+    "TRADEOFF_CAPTION",
     "VERDICT_COLORS",
     "agents_of",
     "fig1_topology",
@@ -59,6 +60,7 @@ __all__ = [
     "fig_demand",
     "fig_designs_rms",
     "fig_designs_tracking",
+    "fig_tradeoff",
     "intervals",
     "legend_right",
     "one_agent",
@@ -711,4 +713,90 @@ def fig_designs_rms(points: pd.DataFrame, order=None, value_col: str = "rms",
         ax.set_ylim(-0.6, len(names) - 0.4)
         ax.set_xlabel(f"RMS tracking error after $T_b$, worst follower [{unit}]")
         ax.set_title("Designs across the robustness points where each completed")
+    return fig
+
+
+#: Caption of :func:`fig_tradeoff` (the report shows it under the figure).
+TRADEOFF_CAPTION = (
+    "STPPC's own trade-off: each tuning of the auxiliary system's rates (b_l, b_u of eq. 9, "
+    "each the same for every order j) at the robustness design's points. x: fraction of the "
+    "points it runs to the end; y: median RMS tracking error after T_b (worst follower) over "
+    "the points it completed; colour: median of the widest bound half-width after T_a (log "
+    "scale). Right: the tunings that complete at least as many points as the paper's, RMS "
+    "against half-width. Line and rings: the Pareto front (more completion, less RMS error "
+    "and half-width); star: the paper's tuning (tradeoff.parquet).")
+
+
+def fig_tradeoff(table: pd.DataFrame, unit: str = "rad"):
+    """RMS tracking error after T_b against completion, one marker per tuning of
+    ``tradeoff.parquet`` (left): colour the median half-width (log colour scale), the Pareto
+    front joined by a line (gid ``"pareto"``), the paper's tuning a star (gid ``"paper"``),
+    each tuning labelled with its ``b_l/b_u``. Right: the tunings that complete at least as
+    many points as the paper's, RMS against half-width (where they crowd at the left panel's
+    right edge). Tunings that never completed have no RMS value and are counted in the title.
+
+    Parameters
+    ----------
+    table : DataFrame
+        ``tradeoff.parquet`` (``b_l``, ``b_u``, ``completed``, ``completion``,
+        ``rms_median``, ``halfwidth_median``, ``pareto``, ``paper``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes and a colour bar.
+    """
+    # deferred: matplotlib takes ~2 s to load; the module's constants do not need it
+    from matplotlib.colors import LogNorm
+
+    ok = table[np.isfinite(table["rms_median"].to_numpy(float))]
+    never = len(table) - len(ok)
+    paper = ok[ok["paper"].astype(bool)]
+    keep = ok[ok["completed"] >= paper["completed"].iloc[0]] if len(paper) else ok
+    with style():
+        fig, axes = _figure(1, 2, size=(11.0, 4.8), width_ratios=[1.0, 1.0])
+        hw = ok["halfwidth_median"].to_numpy(float)
+        pos = hw[np.isfinite(hw) & (hw > 0)]
+        norm = LogNorm(vmin=pos.min(), vmax=max(pos.max(), pos.min() * 1.01)) if pos.size \
+            else None
+        panels = ((axes[0, 0], ok, "completion", ("completion (fraction of the points run "
+                   "to the end)")),
+                  (axes[0, 1], keep, "halfwidth_median", (f"median widest half-width after "
+                   f"$T_a$ [{unit}]")))
+        sc = None
+        for ax, d, xcol, xlabel in panels:
+            front = d[d["pareto"].astype(bool)].sort_values([xcol, "rms_median"])
+            pd_ = d[d["paper"].astype(bool)]
+            col = d["halfwidth_median"].to_numpy(float)
+            s_ = ax.scatter(d[xcol], d["rms_median"], c=col, norm=norm, cmap="viridis", s=36,
+                            edgecolors="0.2", linewidths=0.5, zorder=3, gid="tuning")
+            sc = s_ if ax is axes[0, 0] else sc
+            if len(front):
+                ax.plot(front[xcol], front["rms_median"], color="0.2", lw=1.2, ls="--",
+                        marker="o", ms=11, mfc="none", mec="0.2", zorder=2, gid="pareto",
+                        label="Pareto front")
+            if len(pd_):
+                ax.plot(pd_[xcol], pd_["rms_median"], ls="none", marker="*", ms=16,
+                        mfc="none", mec="#D55E00", mew=1.6, zorder=4, gid="paper",
+                        label="paper's tuning")
+            for r in d.itertuples():
+                ax.annotate(f"{r.b_l:g}/{r.b_u:g}", (getattr(r, xcol), r.rms_median),
+                            fontsize=6, xytext=(3, 3), textcoords="offset points", color="0.3")
+            v = d["rms_median"].to_numpy(float)
+            if v.size and v.min() > 0 and v.max() / v.min() > 10:
+                ax.set_yscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(f"median RMS tracking error after $T_b$ [{unit}]")
+            if len(front) or len(pd_):
+                ax.legend(loc="best", fontsize=8)
+        axes[0, 0].set_xlim(-0.03, 1.03)
+        if pos.size and pos.max() / pos.min() > 10:
+            axes[0, 1].set_xscale("log")
+        axes[0, 0].set_title("every tuning (labels b_l/b_u)"
+                             + (f"; {never} never completed" if never else ""), fontsize=9)
+        axes[0, 1].set_title("tunings completing at least as many points as the paper's",
+                             fontsize=9)
+        if norm is not None and sc is not None:
+            cb = fig.colorbar(sc, ax=axes[0, 0])
+            cb.set_label(f"median widest half-width after $T_a$ [{unit}]")
     return fig
