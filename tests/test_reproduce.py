@@ -202,6 +202,11 @@ def test_provenance_lists_every_stage_and_each_difference(tmp_path):
                       res / "simulate/run.json")
         io.write_json({"status": "ok", "config": rob, "overrides":
                        [*reproduce.REDUCED_ROBUSTNESS, "out_dir=x"]}, res / "robustness/run.json")
+        trade = reproduce.reference_config("tradeoff")  # the reduced sweep: no difference
+        assert len(trade["tradeoff"]["b_l"]) < len(
+            reproduce.reference_config("tradeoff", ())["tradeoff"]["b_l"])
+        io.write_json({"status": "ok", "config": trade, "overrides":
+                       [*reproduce.REDUCED_TRADEOFF, "out_dir=x"]}, res / "tradeoff/run.json")
         io.write_json({"status": "ok", "params": {"dpi": 200, "formats": ["png", "pdf"]}},
                       fig / "run.json")
         table = reproduce.provenance(res, fig)
@@ -223,4 +228,5 @@ def test_provenance_lists_every_stage_and_each_difference(tmp_path):
         {"key": "controller.c", "value": [60.0, 58.0], "default": [52.0, 58.0]}]
     assert rows["simulate"]["overrides"] == ["controller.c=[60.0,58.0]"]
     assert rows["robustness"]["overrides"] == [] and not rows["robustness"]["differences"]
+    assert rows["tradeoff"]["overrides"] == [] and not rows["tradeoff"]["differences"]
     assert rows["figures"]["overrides"] == ["dpi=300"]

@@ -195,7 +195,8 @@ def _tuned(sim: dict, b_l: float, b_u: float) -> dict:
 def _outcome(result, cfg: dict, run: str) -> dict:
     """Outcomes of one run (:func:`stppc.analysis.robustness.design_outcome`), the worst
     follower's bound half-width after T_a and RMS of zeta after T_b."""
-    view = metrics.View(metrics.compute(result, cfg, run=run), run)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged run: its values overflow
+        view = metrics.View(metrics.compute(result, cfg, run=run), run)
     out = design_outcome(view, cfg["controller"])
     hw = view.agents("max_bound_halfwidth_after_T_a")
     out["halfwidth"] = float(np.nanmax(hw)) if hw.size and np.any(np.isfinite(hw)) \

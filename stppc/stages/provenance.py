@@ -27,9 +27,9 @@ SIM_STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff")
 REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
                       "robustness.calibration.maxiter=8"]
 #: the reduced sweep of STPPC's auxiliary-system rates that make reproduce runs (make tradeoff
-#: runs the full grid): 3 x 3 tunings at the first 32 points of the robustness design
+#: runs the full grid): 3 x 3 tunings at the 64 points of the reduced robustness design
 REDUCED_TRADEOFF = ["tradeoff.b_l=[0.5,2.0,10.0]", "tradeoff.b_u=[0.5,2.0,10.0]",
-                    "robustness.samples=32"]
+                    "robustness.samples=64"]
 #: Overrides the driver itself gives a stage (part of its default, not the user's): a user
 #: override of the same key replaces them.
 DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS, "tradeoff": REDUCED_TRADEOFF}
