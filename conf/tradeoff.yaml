@@ -32,11 +32,10 @@ tradeoff:
   b_u: [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0]
   batch_runs: 256       # closed-loop runs per kernel call (the sampled trajectories of one call in memory)
 
-robustness:
-  # the first 128 of the robustness design's Sobol points (the first 2^m points of a scrambled
-  # Sobol sequence do not depend on how many are drawn: they join on `sample` with both the
-  # reduced 64-point and the full 512-point robustness runs)
-  samples: 128
+# The points: the `robustness` node of conf/sobol/robustness.yaml as it is (512 Sobol points, the
+# full robustness design of make robustness; make reproduce: robustness.samples=64, the reduced
+# one). The first 2^m points of a scrambled Sobol sequence do not depend on how many are drawn, so
+# `sample` joins with both robustness runs.
 
 out_dir: ${hydra:runtime.output_dir}
 force: false

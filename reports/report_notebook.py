@@ -873,7 +873,8 @@ def tuning_text(r):
     return (f"b_l = {r.b_l:g}, b_u = {r.b_u:g}: completion {r.completion:.3f} "
             f"[{r.completion_ci_low:.3f}, {r.completion_ci_high:.3f}] ({int(r.completed)} of "
             f"{int(r.n)}), median RMS {fmt(r.rms_median)} ({int(r.rms_n)} completed points; "
-            f"{fmt(r.rms_common_median)} on {int(r.rms_common_n)} common points), median "
+            f"{fmt(r.rms_common_median)} on {int(r.rms_common_n)} common "
+            f"point{'' if int(r.rms_common_n) == 1 else 's'}), median "
             f"half-width {fmt(r.halfwidth_median)}")
 
 
