@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report notebook check golden robustness lint clean mutants
+.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report notebook check golden robustness tradeoff lint clean mutants
 
 help:
 	@echo "make reproduce  - every stage of the paper reproduction, then the report (NAME=, ARGS=, FORCE=1)"
@@ -19,6 +19,7 @@ help:
 	@echo "make compare    - STPPC against the baseline and the benchmark designs into results/paper/compare"
 	@echo "make ablate     - the standard ablation set as Hydra multiruns into results/paper/ablate"
 	@echo "make robustness - the full robustness design into results/paper/robustness_full"
+	@echo "make tradeoff   - STPPC's auxiliary-system rates b_l x b_u, the full grid -> results/paper/tradeoff_full"
 	@echo "make figures    - redraw the figures from the tables (never simulates)"
 	@echo "make report     - rebuild the HTML report from the tables and figures"
 	@echo "make notebook   - the report notebook as reports/build/report_notebook.ipynb, to open in Jupyter"
@@ -39,7 +40,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# simulate, compare, ablate, robustness, figures, report in one process; unchanged stages are
+# simulate, compare, ablate, robustness, tradeoff, figures, report in one process; unchanged stages are
 # reused. Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25";
 # for one stage only: ARGS="compare:baseline.T_p=2.5 figures:dpi=300". NAME=umax25 keeps the
 # run apart (results/umax25/, reports/build/umax25/); a result set built with other overrides
@@ -83,6 +84,12 @@ golden: $(STAMP)
 # quick look: make robustness ARGS="robustness.samples=64"
 robustness: $(STAMP)
 	$(PY) -m pipelines.robustness out_dir=results/paper/robustness_full $(ARGS)
+
+# STPPC's own trade-off (conf/tradeoff.yaml): the auxiliary system's rates b_l x b_u of eq. (9)
+# at the robustness design's points; the figures and the report show it instead of the reduced
+# sweep of make reproduce
+tradeoff: $(STAMP)
+	$(PY) -m pipelines.tradeoff out_dir=results/paper/tradeoff_full $(ARGS)
 
 figures: $(STAMP)
 	$(PY) -m pipelines.figures $(ARGS)
