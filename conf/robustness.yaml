@@ -44,8 +44,15 @@ robustness:
   check_samples: 32
   confidence: 0.95
   ci_method: wilson     # wilson | exact (Clopper-Pearson), scipy.stats.binomtest
-  bins: 8               # quantile bins of the first-order (correlation-ratio) sensitivity index
-  min_index: 0.05       # smallest first-order index for a parameter to "decide" a claim
+  # Sensitivity (stppc.analysis.robustness.sensitivity): first-order index of each claim's
+  # outcome by RBD-FAST (SALib) for a continuous parameter, by the between-level correlation
+  # ratio for a choice; a parameter decides a claim when its index ranks first, the lower end
+  # of its interval (confidence, bootstrap) is at least min_index, and so is the binned
+  # cross-check (RBD-FAST on a Sobol design can credit an irrelevant parameter).
+  bins: 8               # quantile bins of the binned cross-check index, the pair index and the worst/best bin
+  min_index: 0.05       # the lower end of the interval (and the binned cross-check) must reach this to "decide"
+  resamples: 200        # bootstrap resamples of each index's interval
+  harmonics: 10         # RBD-FAST harmonics M (at most samples // 16, see sensitivity)
   # J = m l^2 for every sampled pendulum (assumption A2: point mass)
   point_mass_inertia: true
   calibration:

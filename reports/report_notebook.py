@@ -585,29 +585,73 @@ else:
 
     sens = load("sensitivity.parquet", RB)
     if sens is not None:
-        from stppc.analysis.robustness import deciders
         from stppc.viz.figures import render
-        from stppc.viz.robustness import sensitivity_figure
+        from stppc.viz.robustness import NEAR_ZERO, decision_table, sensitivity_figure
 
+        main = sens[sens["kind"] == "main"]
+        est = sorted(set(main["estimator"].dropna())) if "estimator" in main else []
+        conf = float(main["confidence"].iloc[0]) if "confidence" in main else None
+        mi = float(main["min_index"].iloc[0]) if "min_index" in main else None
         display(Markdown("### Sensitivity: which unspecified parameter decides each claim"))
-        dec = deciders(sens)
-        display(HTML(dec.map(fmt).to_html(index=False)))
+        display(Markdown(
+            "The first-order index of a parameter is the share of the variance of a claim's "
+            "outcome (holds or not) that the parameter explains alone, Var(E[Y | X]) / Var(Y). "
+            "It is estimated from the stage's own scrambled Sobol points, without extra runs "
+            "(the design is not a Saltelli design, so Sobol's estimators do not apply): by "
+            "RBD-FAST (SALib's `rbd_fast`, which works on any given sample) for a continuous "
+            "parameter, and for a choice among options (topology, beta), whose options have no "
+            "order, by the bias-corrected correlation ratio over its options, which for a "
+            "discrete parameter is the first-order index itself"
+            + (f" (estimators in this table: {', '.join(f'`{e}`' for e in est)})" if est else "")
+            + ". Each index has an interval"
+            + (f" ({conf:.0%}, the estimate -+ z times its bootstrap standard error)"
+               if conf is not None else "")
+            + ". A parameter *decides* a claim when its index is the largest and the lower end "
+            "of its interval, not the estimate, is at least the threshold"
+            + (f" {mi:g}" if mi is not None else "")
+            + ", and the binned correlation ratio, the cross-check, is too (RBD-FAST on a "
+            "Sobol design can credit an irrelevant parameter). Parameter names are those of "
+            "`conf/robustness.yaml`, with their entry of the assumptions register and their "
+            "config key."))
+        display(HTML(decision_table(sens).to_html(index=False, classes="deciders")))
         fig = sensitivity_figure(sens)
         display(HTML(f'<figure class="robustness-figure">{img_tag(render(fig, "png", 150), "sensitivity")}'
-                     "<figcaption>First-order index of each claim's outcome and Spearman's rho "
-                     "of its measured value, by parameter (stppc.viz.robustness.sensitivity_figure)"
+                     "<figcaption>First-order index of each claim's outcome (grey, "
+                     f"{NEAR_ZERO}: its interval reaches 0) and Spearman's rho of its measured "
+                     "value, by parameter (stppc.viz.robustness.sensitivity_figure)"
                      "</figcaption></figure>"))
 
     cal = load("calibration.parquet", RB)
     if cal is not None:
+        #: What each column of calibration.parquet says (stppc.analysis.robustness.calibration).
+        CAL_COLUMNS = {
+            "name": "the parameter, target or claim",
+            "register": "its entry of the assumptions register",
+            "paper": "what the paper reports (a target's error is 0 at the paper's numbers; "
+                     "the paper says every claim holds)",
+            "default": "its value at the default assumptions",
+            "best_sobol": "at the Sobol point with the smallest calibration objective",
+            "calibrated": "at the point the differential-evolution search found (only the "
+                          "parameters of STPPC are searched)",
+            "low": "the low end of its sampled range", "high": "the high end",
+            "good_fits": "how many evaluated points (the Sobol points and every point of the "
+                         "search) fit about as well as a good fit: calibration objective at "
+                         "most robustness.calibration.good_fit",
+            "good_fit_range": "the parameter's values over those good fits: a wide range means "
+                              "the paper's numbers do not pin it down",
+            "note": "what the row is (a target's quantity, a claim's controller) or a remark",
+        }
         display(Markdown(
             "### Calibration to the paper's numbers\n\nValues of the unspecified parameters, "
             "inside their ranges, that best match what the paper reports numerically (saturation "
             "near 7 s and 12 s, entry before T_a, convergence before T_b). **These are not the "
             "default assumptions**: the simulations above and the scorecard use the defaults."))
         for kind, d in cal.groupby("kind", sort=False):
-            display(Markdown(f"**{kind}**"))
-            display(HTML(d.drop(columns=["kind"]).map(fmt).to_html(index=False)))
+            d = d.drop(columns=["kind"]).dropna(axis=1, how="all")
+            d = d.loc[:, [c for c in d.columns if not (d[c].astype(str) == "").all()]]
+            display(Markdown(f"**{kind}**: " + "; ".join(
+                f"*{c}*: {CAL_COLUMNS.get(c, c)}" for c in d.columns) + "."))
+            display(HTML(d.map(fmt).to_html(index=False)))
 
 # %% [markdown]
 # ## Saturation-handling designs compared

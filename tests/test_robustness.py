@@ -14,6 +14,7 @@ from stppc.analysis import comparison, metrics
 from stppc.analysis import robustness as rob
 from stppc.analysis.claims import Thresholds
 from stppc.analysis.robustness import simulation as rob_sim
+from stppc.analysis.robustness import statistics as rob_stats
 from stppc.errors import ConfigError
 from stppc.stages.robustness import robustness_stage
 from stppc.store import io, tracking
@@ -178,6 +179,74 @@ def test_first_order_index_of_decisive_irrelevant_and_constant_inputs():
     assert rob.first_order_index(cat, (cat == 1).astype(float), categorical=True) > 0.99
 
 
+@pytest.mark.unit
+def test_rbd_fast_and_the_binned_index_agree_on_a_known_first_order_structure():
+    """y = 1[x1 > 0.5], x2 irrelevant, on a scrambled Sobol sample as the stage's: S1(x1) = 1,
+    S1(x2) = 0. RBD-FAST sums the first M = 10 harmonics of the reordered outputs, and a
+    square wave keeps 8 / pi^2 (1 + 1/9 + 1/25 + 1/49 + 1/81) = 0.96 of its variance there: a
+    bias of 0.04 on x1; the binned index is exact for a step on a bin edge. Agreement within
+    0.1 allows that bias and the spread of either estimator for an irrelevant input (below
+    min_index = 0.05 at 512 points)."""
+    from scipy.stats import qmc
+
+    u = qmc.Sobol(2, scramble=True, seed=0).random(512)
+    y = (u[:, 0] > 0.5).astype(float)
+    s1, lo, hi = rob.rbd_fast_index(u, y, harmonics=10, resamples=100, seed=0)
+    binned = np.array([rob.first_order_index(u[:, i], y, bins=8) for i in range(2)])
+    assert s1[0] > 0.9 and abs(s1[1]) < 0.05 and abs(binned[1]) < 0.05
+    np.testing.assert_allclose(s1, binned, rtol=0, atol=0.1)
+    assert (lo <= s1).all() and (s1 <= hi).all() and lo[0] > 0.05 and lo[1] < 0.05
+
+
+@pytest.mark.unit
+def test_rbd_fast_index_is_salibs_estimate_and_undefined_for_a_constant_outcome():
+    from SALib.analyze import rbd_fast
+
+    rng = np.random.default_rng(3)
+    X = rng.random((256, 3))
+    y = (X[:, 1] + 0.3 * rng.random(256) > 0.7).astype(float)
+    s1, lo, hi = rob.rbd_fast_index(X, y, harmonics=10, resamples=50, seed=1)
+    ref = rbd_fast.analyze({"num_vars": 3, "names": ["a", "b", "c"],
+                            "bounds": [[0, 1]] * 3}, X, y, M=10, num_resamples=2, seed=1)
+    np.testing.assert_allclose(s1, ref["S1"], rtol=1e-12)
+    assert np.argmax(s1) == 1 and (hi - lo > 0).all()
+    assert np.isnan(rob.rbd_fast_index(X, np.ones(256))[0]).all()
+    # M is capped so that the bias correction of SALib's half-samples stays small
+    assert rob.rbd_harmonics(64, 10) == 4 and rob.rbd_harmonics(512, 10) == 10
+
+
+@pytest.mark.unit
+def test_level_index_of_a_categorical_parameter_with_its_interval():
+    rng = np.random.default_rng(4)
+    cat = rng.integers(0, 7, 256)
+    y = (cat == 2).astype(float)
+    est, lo, hi = rob.level_index(cat, y, resamples=200, seed=0)
+    np.testing.assert_allclose(est, 1.0, atol=1e-12)  # the levels explain all of it
+    assert lo <= est <= hi
+    other = rng.integers(0, 7, 256)
+    est, lo, hi = rob.level_index(other, y, resamples=200, seed=0)
+    assert abs(est) < 0.05 and lo < 0.05  # the bias correction removes eta^2's (K-1)/(n-1)
+    assert math.isnan(rob.level_index(cat, np.zeros(256))[0])
+    # the vectorised statistic equals the scalar binned index over the same groups
+    np.testing.assert_allclose(rob.correlation_ratio(other, y),
+                               rob.first_order_index(other, y, categorical=True), rtol=1e-12)
+
+
+@pytest.mark.unit
+def test_decides_needs_the_interval_above_min_index():
+    part = [{"first_order": 0.3, "first_order_low": 0.04, "first_order_binned": 0.3},
+            {"first_order": 0.1, "first_order_low": 0.08, "first_order_binned": 0.1}]
+    rob_stats._rank(part, 0.05)
+    assert [p["rank"] for p in part] == [1, 2]
+    assert not part[0]["decides"] and not part[1]["decides"]
+    part[0]["first_order_low"] = 0.06
+    rob_stats._rank(part, 0.05)
+    assert part[0]["decides"] and not part[1]["decides"]
+    part[0]["first_order_binned"] = 0.01  # the cross-check disagrees: RBD-FAST alone is not enough
+    rob_stats._rank(part, 0.05)
+    assert not part[0]["decides"]
+
+
 def _synthetic_samples(params, n=256, seed=1):
     u = rob.design(params, n, seed)
     rows = []
@@ -206,6 +275,8 @@ def test_sensitivity_finds_the_deciding_parameter_and_the_pair(params):
     dec = rob.deciders(sens).set_index(["claim", "controller"])
     assert dec.loc[(3, "stppc"), "decides"] == "friction"
     assert dec.loc[(3, "stppc"), "first_order"] > 0.8
+    assert dec.loc[(3, "stppc"), "first_order_low"] >= 0.05
+    assert dec.loc[(3, "stppc"), "estimator"] == rob.RBD_FAST
     assert dec.loc[(3, "stppc"), "moves_value"] == "mass"
     assert dec.loc[(4, "ptftc"), "top_pair"] == "u_max_ratio*T_p"
     assert dec.loc[(4, "ptftc"), "top_pair_index"] > 0.6
@@ -213,6 +284,10 @@ def test_sensitivity_finds_the_deciding_parameter_and_the_pair(params):
     assert pd.isna(dec.loc[(4, "ptftc"), "decides"])
     assert pd.isna(dec.loc[(1, "stppc"), "decides"])  # always holds: nothing to decide
     main = sens[sens["kind"] == "main"]
+    assert set(main.loc[main["parameter"] == "topology", "estimator"]) == {rob.CORRELATION_RATIO}
+    assert not sens.loc[sens["kind"] == "pair", "decides"].any()  # no interval: never decides
+    ok = main["first_order"].notna()
+    assert (main.loc[ok, "first_order_low"] <= main.loc[ok, "first_order"]).all()
     # baseline-only parameters cannot change STPPC's runs
     assert main[(main["controller"] == "stppc") & (main["parameter"] == "T_p")][
         "first_order"].isna().all()
@@ -230,6 +305,38 @@ def test_sensitivity_figure_has_two_panels_per_controller(params):
     panels = [ax for ax in fig.axes if ax.get_title()]
     assert len(panels) == 4
     assert "claim 3" in " ".join(t.get_text() for t in panels[0].get_yticklabels())
+
+
+@pytest.mark.unit
+def test_sensitivity_figure_shows_no_negative_index_and_its_colour_bar_matches(params):
+    """RBD-FAST's indices near 0 come out slightly negative: the heatmap writes them as
+    '≈0' on grey, never as a negative number against a colour bar that starts at 0, and the
+    colour bar spans every number written."""
+    from stppc.viz.robustness import NEAR_ZERO, decision_table, sensitivity_figure
+
+    samples, _ = _synthetic_samples(params, n=64)
+    sens = rob.sensitivity(samples, params, resamples=20)
+    main = sens["kind"] == "main"
+    sens.loc[main & (sens["parameter"] == "mass"), ["first_order", "first_order_low"]] = -0.07
+    fig = sensitivity_figure(sens)
+    panels = [ax for ax in fig.axes if ax.get_title()]
+    for ax in panels[0::2]:  # the first-order panels
+        texts = [t.get_text() for t in ax.texts]
+        assert NEAR_ZERO in texts
+        assert not any(t.startswith(("-", "\u2212")) for t in texts), texts
+        im = ax.images[0]
+        lo, hi = im.get_clim()
+        assert lo == 0.0
+        nums = [float(t) for t in texts if t != NEAR_ZERO]
+        assert all(0.0 <= v <= hi for v in nums)
+        assert np.nanmin(im.get_array().filled(np.nan), initial=0.0) >= 0.0
+    table = decision_table(sens)
+    assert list(table.columns) == ["claim", "controller", "fraction holding",
+                                   "deciding parameter", "first-order index [interval]"]
+    t = table.set_index(["claim", "controller"])
+    assert t.loc[(1, "stppc"), "deciding parameter"] == "always holds: nothing to explain"
+    assert t.loc[(3, "stppc"), "deciding parameter"].startswith("friction (A3: plant.friction)")
+    assert t.loc[(4, "ptftc"), "deciding parameter"].startswith("none: no parameter's index")
 
 
 # ----------------------------------------------------------------------------- calibration

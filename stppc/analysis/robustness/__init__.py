@@ -23,11 +23,16 @@ Results
     less than those of i.i.d. sampling, so the binomial interval is conservative;
 ``sensitivity``
     per claim, controller and parameter: Spearman's rank correlation between the parameter
-    and the outcome, and a first-order index, the bias-corrected correlation ratio
-    ``eps^2 = (SS_between - (K - 1) MS_within) / SS_total`` of the outcome over K quantile
-    bins of the parameter (categories for a choice). It estimates the first-order Sobol index
-    ``Var(E[Y | X_i]) / Var(Y)`` from the given design, without extra runs. The parameter with
-    the largest index (at least ``min_index``) "decides" the claim;
+    and the outcome, and the first-order Sobol index ``Var(E[Y | X_i]) / Var(Y)`` of the
+    outcome with a bootstrap interval, estimated from the given design without extra runs (the
+    design is a scrambled Sobol sample, not a Saltelli design): by RBD-FAST
+    (:mod:`SALib.analyze.rbd_fast`, which works on any given sample) for a continuous
+    parameter, and for a choice, whose levels have no order, by the bias-corrected correlation
+    ratio ``eps^2 = (SS_between - (K - 1) MS_within) / SS_total`` over its K levels (the
+    first-order index of a discrete factor). The parameter of rank 1 "decides" the claim when
+    the lower end of its interval is at least ``min_index``. The binned correlation ratio over
+    quantile bins (``first_order_binned``) is kept as a cross-check, and gives the pair
+    indices;
 ``designs`` (``robustness_designs.parquet``)
     the benchmark of saturation-handling designs (:data:`stppc.engine.layout.DESIGNS`, and the
     ``linear`` reading of awbs) at every Sobol point, in the same kernel batches as the claim
@@ -101,14 +106,21 @@ from .simulation import (
     sweep,
 )
 from .statistics import (
+    BINNED,
+    CORRELATION_RATIO,
+    RBD_FAST,
+    correlation_ratio,
     deciders,
     design_fractions,
     effective_bins,
     first_order_index,
     fractions,
+    level_index,
     pair_bins,
     pair_index,
     proportion_ci,
+    rbd_fast_index,
+    rbd_harmonics,
     sensitivity,
 )
 from .study import (
@@ -124,10 +136,12 @@ from .study import (
 )
 
 __all__ = [
+    "BINNED",
     "CALIBRATED",
     "CI_METHODS",
     "CLAIM_IDS",
     "CONTROLLERS",
+    "CORRELATION_RATIO",
     "DEFAULT",
     "DESIGNS_FILE",
     "DESIGN_OF_ROLE",
@@ -137,6 +151,7 @@ __all__ = [
     "EXTRA_KEYS",
     "FILES",
     "KINDS",
+    "RBD_FAST",
     "ROLES",
     "SCALES",
     "SOBOL",
@@ -151,6 +166,7 @@ __all__ = [
     "check_keys",
     "claim_outcomes",
     "compute",
+    "correlation_ratio",
     "deciders",
     "default_values",
     "design",
@@ -161,6 +177,7 @@ __all__ = [
     "effective_bins",
     "first_order_index",
     "fractions",
+    "level_index",
     "make_point",
     "match_errors",
     "pair_bins",
@@ -169,6 +186,8 @@ __all__ = [
     "peak_torque_demand",
     "point_config",
     "proportion_ci",
+    "rbd_fast_index",
+    "rbd_harmonics",
     "refine_claim4",
     "sampling_check",
     "sensitivity",

@@ -76,6 +76,8 @@ class RobustnessSettings:
     ci_method: str = "wilson"
     bins: int = 8
     min_index: float = 0.05
+    resamples: int = 200
+    harmonics: int = 10
     point_mass_inertia: bool = True
     calibration: CalibrationSettings = field(default_factory=CalibrationSettings)
     parameters: dict = field(default_factory=dict)

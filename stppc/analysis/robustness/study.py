@@ -60,6 +60,10 @@ def settings_of(cfg: dict) -> RobustnessSettings:
         raise ConfigError("robustness.chunk", s.chunk, "must be an integer >= 1")
     if isinstance(s.bins, bool) or not isinstance(s.bins, int) or s.bins < 2:
         raise ConfigError("robustness.bins", s.bins, "must be an integer >= 2")
+    for name in ("resamples", "harmonics"):
+        v = getattr(s, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"robustness.{name}", v, "must be an integer >= 1")
     if cal.top < 5:
         raise ConfigError("robustness.calibration.top", cal.top, "must be >= 5")
     return s
@@ -121,7 +125,10 @@ def compute(cfg: dict) -> Robustness:
     check = sampling_check(cfg, params, units, s, th, s.calibration)
     timings["sampling_check_s"] = time.perf_counter() - t0
     frac = fractions(samples, s.confidence, s.ci_method)
-    sens = sensitivity(samples, params, s.bins, s.min_index)
+    t0 = time.perf_counter()
+    sens = sensitivity(samples, params, s.bins, s.min_index, s.confidence, s.resamples,
+                       s.harmonics, s.seed)
+    timings["sensitivity_s"] = time.perf_counter() - t0
     defaults = default_values(cfg, params)
     table = calibration_table(params, defaults, cal, samples, units, th)
     dfrac = design_fractions(pd.DataFrame(drows), s.confidence, s.ci_method)
