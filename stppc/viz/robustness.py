@@ -47,17 +47,23 @@ def decision_table(sens: pd.DataFrame) -> pd.DataFrame:
     for r in deciders(sens).to_dict("records"):
         f, mi = r["fraction"], r.get("min_index", np.nan)
         thr = f"{mi:g}" if np.isfinite(mi) else "the threshold"
+        est = f" ({r['estimator']})" if isinstance(r.get("estimator"), str) else ""
         if f == 1:
             what, index = "always holds: nothing to explain", ""
         elif f == 0:
             what, index = "never holds: nothing to explain", ""
         elif isinstance(r["decides"], str):
-            what = f"{r['decides']} ({r['register']}: {r['key'] or 'config key'})"
-            index = f"{_index_text(r)} ({r['estimator']})"
+            key = f": {r['key']}" if isinstance(r.get("key"), str) else ""
+            what = f"{r['decides']} ({r['register']}{key})"
+            index = f"{_index_text(r)}{est}"
+        elif np.isfinite(mi) and r.get("first_order_low", np.nan) >= mi:
+            what = (f"none: the largest index's interval is above {thr}, the binned "
+                    "cross-check is not")
+            index = f"largest: {r['top_parameter']} {_index_text(r)}{est}"
         else:
             what = f"none: no parameter's index interval is above {thr}"
             index = ("" if not isinstance(r["top_parameter"], str) else
-                     f"largest: {r['top_parameter']} {_index_text(r)} ({r['estimator']})")
+                     f"largest: {r['top_parameter']} {_index_text(r)}{est}")
         rows.append({"claim": int(r["claim"]), "controller": r["controller"],
                      "fraction holding": _pct(f), "deciding parameter": what,
                      "first-order index [interval]": index})
