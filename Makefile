@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness lint clean mutants
+.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report check golden robustness frontier lint clean mutants
 
 help:
 	@echo "make reproduce  - run every stage of the paper reproduction (NAME=, ARGS=, FORCE=1)"
@@ -26,7 +26,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# simulate, compare, ablate, robustness, figures, report in one process; unchanged stages are
+# simulate, compare, ablate, robustness, frontier, figures, report in one process; unchanged stages are
 # reused. Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25";
 # for one stage only: ARGS="compare:baseline.T_p=2.5 figures:dpi=300". NAME=umax25 keeps the
 # run apart (results/umax25/, reports/build/umax25/); a result set built with other overrides
@@ -70,6 +70,13 @@ golden: $(STAMP)
 # quick look: make robustness ARGS="robustness.samples=64"
 robustness: $(STAMP)
 	$(PY) -m pipelines.robustness out_dir=results/paper/robustness_full $(ARGS)
+
+# where each design works against the limit margin (conf/frontier.yaml): the full study
+# (4096 points) into results/paper/frontier_full/, which the figures and the report then show;
+# on a Dask cluster: make frontier ARGS="frontier.runner=dask frontier.scheduler=tcp://host:8786";
+# an interrupted study resumes from its finished chunks
+frontier: $(STAMP)
+	$(PY) -m pipelines.frontier out_dir=results/paper/frontier_full $(ARGS)
 
 figures: $(STAMP)
 	$(PY) -m pipelines.figures $(ARGS)

@@ -7,8 +7,9 @@ exactly as its own entry point would, so results are shared with the stand-alone
 2. compare   -> ``<results>/compare/``   (STPPC against the baseline; metrics and claims)
 3. ablate    -> ``<results>/ablate/``    (the standard ablation set, ``ablation_summary``)
 4. robustness -> ``<results>/robustness/`` (a reduced Sobol design over the unknowns)
-5. figures   -> ``<build>/figures/``     (fig1..fig8 and extras, PNG and PDF)
-6. report    -> ``<build>/report.html``  (and its record ``report.json``)
+5. frontier  -> ``<results>/frontier/``  (a reduced feasibility-frontier study of every design)
+6. figures   -> ``<build>/figures/``     (fig1..fig8 and extras, PNG and PDF)
+7. report    -> ``<build>/report.html``  (and its record ``report.json``)
 
 ``<results>`` is ``results/paper`` and ``<build>`` ``reports/build`` by default; ``--name NAME``
 makes them ``results/NAME`` and ``reports/build/NAME`` (a named result set, kept apart from the
@@ -72,6 +73,7 @@ from stppc.stages.provenance import (  # noqa: F401  (the driver's names, re-exp
     CONFIG_NAME,
     DRIVER_DEFAULTS,
     PATH_KEYS,
+    REDUCED_FRONTIER,
     REDUCED_ROBUSTNESS,
     SIM_STAGES,
     STAGES,
@@ -113,7 +115,7 @@ def hydra_session():
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    for stage in ("compare", "robustness"):  # their modules register their schemas
+    for stage in ("compare", "robustness", "frontier"):  # their modules register their schemas
         if _stage_present(stage):
             __import__(f"pipelines.{stage}")
     if GlobalHydra.instance().is_initialized():
@@ -307,23 +309,33 @@ def run_report(ctx: Context) -> Outcome:
                    {"scenario": rec.get("scenario")})
 
 
-def run_robustness(ctx: Context) -> Outcome:
-    missing = _missing("robustness", "robustness tables")
+def _study_stage(ctx: Context, stage: str, lacks: str) -> Outcome:
+    """A study stage (robustness, frontier): its entry point registers its schema with
+    Hydra; its stage function (which loads the compiled engine) is imported only when the
+    stage is not reused."""
+    missing = _missing(stage, lacks)
     if missing:
         return missing
-    import pipelines.robustness  # noqa: F401  (registers the robustness schema with Hydra)
+    __import__(f"pipelines.{stage}")  # registers the stage's schema with Hydra
 
     def load():
         # deferred: loads the compiled engine (numba); not needed before the stage runs
-        from stppc.stages import robustness
+        module = __import__(f"stppc.stages.{stage}", fromlist=["_"])
+        return getattr(module, f"{stage}_stage")
 
-        return robustness.robustness_stage
+    return _sim_stage(ctx, stage, load)
 
-    return _sim_stage(ctx, "robustness", load)
+
+def run_robustness(ctx: Context) -> Outcome:
+    return _study_stage(ctx, "robustness", "robustness tables")
+
+
+def run_frontier(ctx: Context) -> Outcome:
+    return _study_stage(ctx, "frontier", "frontier tables")
 
 
 RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablate,
-           "robustness": run_robustness,
+           "robustness": run_robustness, "frontier": run_frontier,
            "figures": run_figures, "report": run_report}
 
 

@@ -27,6 +27,7 @@ KEYED = {
     "compare": ("compare", tracking.config_hash),
     "ablate": ("ablate", tracking.config_hash),
     "robustness": ("robustness", tracking.config_hash),
+    "frontier": ("frontier", tracking.config_hash),
 }
 #: Keys deliberately outside every computing stage's key: where output goes and how the run
 #: is done, not what is computed (:data:`stppc.store.tracking.NON_SEMANTIC_KEYS`). Written out here,
@@ -36,7 +37,11 @@ NOT_KEYED = {"out_dir", "force", "results_root", "progress",
 #: Keys of the check stage outside its key (:func:`stppc.analysis.gate.scenario_hash` keys the
 #: scenario the golden file holds): which golden file to read and whether to rewrite it.
 CHECK_NOT_KEYED = {"gate.golden", "gate.mode"}
-GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
+#: Groups of the simulation config. ``unknowns`` is left out: the table of sampled unknowns
+#: that the robustness and frontier configs select into their own nodes (every leaf of it
+#: changes their keys: test_every_leaf_changes_the_stages_key).
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir()
+                and p.name not in ("hydra", "unknowns"))
 
 
 def _register():
@@ -175,7 +180,7 @@ def _off_default(group: str) -> str:
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("stage", ["compare", "ablate", "robustness"])
+@pytest.mark.parametrize("stage", ["compare", "ablate", "robustness", "frontier"])
 def test_a_group_choice_changes_every_stages_key(session, stage):
     """The other stages compose the same groups: one option off the default per group (the
     one that is off the default of the simulation config), composed once per stage."""
@@ -213,7 +218,7 @@ def test_configs_hashing_alike_are_not_reusable_across_stages(session, tmp_path)
     tracking.tracked_run("simulate", sim, out, produce)
     assert tracking.reusable(out, sim, stage="simulate") is not None
     assert tracking.reusable(out, abl, stage="ablate") is None
-    for stage in ("ablate", "compare", "robustness"):
+    for stage in ("ablate", "compare", "robustness", "frontier"):
         assert tracking.reusable(out, sim, stage=stage) is None
 
 

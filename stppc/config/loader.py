@@ -54,6 +54,7 @@ SCHEMAS = {
     "stppc_schema": ("stppc.config.schema", "StppcConfig"),
     "compare_schema": ("stppc.analysis.comparison", "CompareConfig"),
     "robustness_schema": ("stppc.analysis.robustness", "RobustnessConfig"),
+    "frontier_schema": ("stppc.analysis.frontier", "FrontierConfig"),
 }
 #: Config names whose root is a plain mapping: checked against these schemas (by name).
 UNTYPED = ("figures", "report")

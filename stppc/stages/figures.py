@@ -9,7 +9,9 @@ saturation-handling designs: ``extra_designs_tracking`` from the compare stage's
 ``designs.parquet`` and ``design_trajectories.parquet``, ``extra_designs_rms`` from the
 robustness stage's ``robustness_design_points.parquet``, of the run
 :func:`stppc.store.commit.robustness_run` picks: ``robustness_full/`` when anything is there,
-else ``robustness/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
+else ``robustness/``; ``extra_frontier`` from the frontier stage's ``frontier_curves.parquet``
+and ``frontier_margins.parquet``, of :func:`stppc.store.commit.frontier_run`: ``frontier_full/``
+when anything is there, else ``frontier/``) when those tables exist. A figure whose input table is missing is not drawn and is listed under ``missing`` in
 ``out_dir/run.json``. Every input is read through the store's verified-read path
 (:func:`stppc.store.commit.read_table`): an input run that is there but does not verify stops the
 stage with one line naming the file and why (exit 1), and nothing is drawn.
@@ -61,12 +63,16 @@ INPUTS = {
                 "compare/design_trajectories.parquet"),
     "robustness_designs": ("robustness/robustness_design_points.parquet",),
     "robustness_full_designs": ("robustness_full/robustness_design_points.parquet",),
+    "frontier_curves": ("frontier/frontier_curves.parquet", "frontier/frontier_margins.parquet"),
+    "frontier_full_curves": ("frontier_full/frontier_curves.parquet",
+                             "frontier_full/frontier_margins.parquet"),
 }
 #: Which figures need which inputs.
 NEEDS = {"fig1": "simulate", "fig2": "simulate", "fig3": "simulate", "fig4": "simulate",
          "fig5": "simulate", "fig6": "compare", "fig7": "simulate", "fig8": "simulate",
          "extra_claims": "claims", "extra_ablation": "ablate", "extra_demand": "demand",
-         "extra_designs_tracking": "designs", "extra_designs_rms": "robustness_designs"}
+         "extra_designs_tracking": "designs", "extra_designs_rms": "robustness_designs",
+         "extra_frontier": "frontier_curves"}
 #: Metrics of the ablation summary drawn as extra figures (when present).
 ABLATION_METRICS = ("max_abs_zeta_after_T_b", "rms_tracking_error_after_T_b",
                     "singularity_time", "obs_nrmse_2", "peak_abs_U_1", "growth_ratio_aux")
@@ -97,10 +103,13 @@ def input_paths(results) -> dict:
 #: The run directory (under ``results``) each input group belongs to.
 RUN_OF = {"simulate": "simulate", "compare": "compare", "metrics": "compare",
           "claims": "compare", "ablate": "ablate", "designs": "compare", "demand": "compare",
-          "robustness_designs": "robustness", "robustness_full_designs": "robustness_full"}
+          "robustness_designs": "robustness", "robustness_full_designs": "robustness_full",
+          "frontier_curves": "frontier", "frontier_full_curves": "frontier_full"}
 #: The input group of ``robustness_design_points.parquet`` of each robustness run.
 DESIGN_POINTS_OF = {"robustness": "robustness_designs",
                     "robustness_full": "robustness_full_designs"}
+#: The input group of the frontier tables of each frontier run.
+FRONTIER_OF = {"frontier": "frontier_curves", "frontier_full": "frontier_full_curves"}
 #: Order of the benchmark designs in the designs figures (``stppc.engine.layout.DESIGNS``; not
 #: imported here, it would load numba); labels not listed follow in table order.
 DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
@@ -108,7 +117,8 @@ DESIGN_ORDER = ("stppc", "ptftc", "lcppc", "awbs")
 
 #: The stage each run directory under ``results`` must have been written by.
 STAGE_OF = {"simulate": "simulate", "compare": "compare", "ablate": "ablate",
-            "robustness": "robustness", "robustness_full": "robustness"}
+            "robustness": "robustness", "robustness_full": "robustness",
+            "frontier": "frontier", "frontier_full": "frontier"}
 
 
 def run_states(results) -> dict:
@@ -309,6 +319,15 @@ def draw(results) -> tuple[dict, dict]:
         missing.pop("extra_designs_rms", None)
     elif rb is not None:
         missing["extra_designs_rms"] = bad[DESIGN_POINTS_OF[rb.name]]
+    fr = store.frontier_run(r)  # the run the report shows (make frontier's when present)
+    if fr is not None and have[FRONTIER_OF[fr.name]]:
+        curves = table(fr.name, "frontier_curves.parquet")
+        figs["extra_frontier"] = figures.fig_frontier(
+            curves, table(fr.name, "frontier_margins.parquet"),
+            order=design_order(curves["controller"]))
+        missing.pop("extra_frontier", None)
+    elif fr is not None:
+        missing["extra_frontier"] = bad[FRONTIER_OF[fr.name]]
     if have["demand"]:
         cfg_ = recs["compare"].get("config") or {"plant": {}}
         figs["extra_demand"] = figures.fig_demand(table("compare", "demand.parquet"),

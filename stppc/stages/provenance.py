@@ -12,25 +12,30 @@ import json
 from pathlib import Path
 
 from ..config import loader
-from ..store.commit import robustness_run
+from ..store.commit import frontier_run, robustness_run
 from ..store.tracking import NON_SEMANTIC_KEYS, semantic_overrides
 
-__all__ = ["CONFIG_NAME", "DRIVER_DEFAULTS", "PATH_KEYS", "REDUCED_ROBUSTNESS", "SIM_STAGES",
+__all__ = ["CONFIG_NAME", "DRIVER_DEFAULTS", "PATH_KEYS", "REDUCED_FRONTIER",
+           "REDUCED_ROBUSTNESS", "SIM_STAGES",
            "STAGES", "args_text", "differences", "flatten", "provenance", "read_record",
            "recorded_overrides", "reference_config"]
 
 CONF_DIR = loader.CONF_DIR
-STAGES = ("simulate", "compare", "ablate", "robustness", "figures", "report")
-SIM_STAGES = ("simulate", "compare", "ablate", "robustness")
+STAGES = ("simulate", "compare", "ablate", "robustness", "frontier", "figures", "report")
+SIM_STAGES = ("simulate", "compare", "ablate", "robustness", "frontier")
 #: the reduced robustness design that make reproduce runs (make robustness runs the full one)
 REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
                       "robustness.calibration.maxiter=8"]
 #: Overrides the driver itself gives a stage (part of its default, not the user's): a user
 #: override of the same key replaces them.
-DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS}
+#: the reduced frontier study that make reproduce runs (make frontier runs the full one): 128
+#: points, output every 0.02 s
+REDUCED_FRONTIER = ["frontier.samples=128", "frontier.sample_dt=0.02"]
+DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS, "frontier": REDUCED_FRONTIER}
 #: The Hydra config each stage composes.
 CONFIG_NAME = {"simulate": "config", "compare": "compare", "ablate": "ablate",
-               "robustness": "robustness", "figures": "figures", "report": "report"}
+               "robustness": "robustness", "frontier": "frontier", "figures": "figures",
+               "report": "report"}
 #: Keys of the figures and report configs that only say where files are or how long to wait:
 #: not a difference from the paper scenario worth reporting.
 PATH_KEYS = ("results", "figures", "out", "out_dir", "notebook", "reconstruction", "bench",
@@ -127,7 +132,7 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     Reads the run records under ``results`` (simulate, compare, ablate, and robustness: the
     run :func:`stppc.store.commit.robustness_run` picks, as the report shows it: the full
     design in ``robustness_full/`` when anything is there, else the reduced one of ``make
-    reproduce``) and ``figures/run.json``, and compares each stage's resolved config with
+    reproduce``; frontier likewise, :func:`stppc.store.commit.frontier_run`) and ``figures/run.json``, and compares each stage's resolved config with
     :func:`reference_config`. Reads files only and composes configs; a robustness run that
     does not verify raises :class:`stppc.store.commit.RunDamaged`.
 
@@ -137,7 +142,7 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
         ``paper``: True when no computing stage differs from its default; ``args``: the
         recorded overrides as ``make reproduce ARGS`` (``STAGE:key=value`` for a single
         stage); ``stages``: one row per stage (simulate, compare, ablate, robustness,
-        figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
+        frontier, figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
         ``value``, ``default``), config hash and code version.
     """
     r, fig = Path(results), Path(figures)
@@ -148,6 +153,9 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     full = rb.name == "robustness_full"  # make robustness: no reduced-design defaults
     rows.append(_run_row("robustness", rb, read_record(rb / "run.json"),
                          () if full else None))
+    fr = frontier_run(r) or r / "frontier"
+    rows.append(_run_row("frontier", fr, read_record(fr / "run.json"),
+                         () if fr.name == "frontier_full" else None))
     rows.append(_figures_row(fig, read_record(fig / "run.json")))
     rows.append(_report_row(report_cfg))
     scenario = [x for x in rows if x["stage"] in SIM_STAGES]

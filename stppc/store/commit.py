@@ -76,6 +76,7 @@ from .osutil import _FAULT, fault_point, host_name, process_alive  # noqa: F401 
 __all__ = [
     "ATTEMPTS",
     "CONTAINER_EXTRAS",
+    "FRONTIER_RUNS",
     "LOCK_NAME",
     "MOVED_ASIDE",
     "NAME_MAX",
@@ -101,11 +102,13 @@ __all__ = [
     "damage_text",
     "file_sha256",
     "forget_digests",
+    "frontier_run",
     "holder",
     "leftovers",
     "load_verified",
     "lock",
     "manifest",
+    "preferred_run",
     "read_table",
     "record_attempt",
     "record_stage",
@@ -128,6 +131,9 @@ RECORD_NAME = "run.json"
 #: The robustness stage's runs in a result set, the preferred first: the full design of
 #: ``make robustness`` (``robustness_full/``), then the reduced one of ``make reproduce``.
 ROBUSTNESS_RUNS = ("robustness_full", "robustness")
+#: The frontier stage's runs in a result set, likewise: ``make frontier``'s full study
+#: (``frontier_full/``), then the reduced one of ``make reproduce``.
+FRONTIER_RUNS = ("frontier_full", "frontier")
 SIDECAR_SUFFIX = ".stppc"
 LOCK_NAME = "lock"
 SWEEP_LOCK_NAME = "sweep.lock"
@@ -925,16 +931,36 @@ def robustness_run(results) -> Path | None:
         When the chosen run does not verify (:func:`verify`) or is a run of another stage:
         the message names the file and why, ``run_dir`` is the chosen run.
     """
-    for name in ROBUSTNESS_RUNS:
+    return preferred_run(results, ROBUSTNESS_RUNS, "robustness")
+
+
+def frontier_run(results) -> Path | None:
+    """The frontier run of the result set ``results`` that its readers show: the full study
+    in ``frontier_full/`` whenever anything is there, else the reduced one in ``frontier/``
+    (the rule of :func:`robustness_run`, :data:`FRONTIER_RUNS`); None when neither holds
+    anything. Raises :class:`RunDamaged` as :func:`robustness_run` does."""
+    return preferred_run(results, FRONTIER_RUNS, "frontier")
+
+
+def preferred_run(results, names, stage: str) -> Path | None:
+    """The first of the run directories ``names`` under ``results`` that is not absent
+    (:func:`run_state`), by presence only; None when all are absent.
+
+    Raises
+    ------
+    RunDamaged
+        When that run does not verify or is a run of a stage other than ``stage``.
+    """
+    for name in names:
         run_dir = Path(results) / name
         state, rec, why = run_state(run_dir)
         if state == "absent":
             continue
         if state == "damaged":
             raise RunDamaged(why, run_dir)
-        if state == "ok" and rec.get("stage") not in (None, "robustness"):
+        if state == "ok" and rec.get("stage") not in (None, stage):
             raise RunDamaged(f"{run_dir / RECORD_NAME}: a run of the {rec.get('stage')} "
-                             "stage, not of robustness", run_dir)
+                             f"stage, not of {stage}", run_dir)
         return run_dir
     return None
 

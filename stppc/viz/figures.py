@@ -59,6 +59,7 @@ __all__ = [
     "fig_demand",
     "fig_designs_rms",
     "fig_designs_tracking",
+    "fig_frontier",
     "intervals",
     "legend_right",
     "one_agent",
@@ -711,4 +712,100 @@ def fig_designs_rms(points: pd.DataFrame, order=None, value_col: str = "rms",
         ax.set_ylim(-0.6, len(names) - 0.4)
         ax.set_xlabel(f"RMS tracking error after $T_b$, worst follower [{unit}]")
         ax.set_title("Designs across the robustness points where each completed")
+    return fig
+
+
+FRONTIER_COLOR = "#0072B2"
+FEASIBLE_COLOR = "#009E73"
+
+
+def fig_frontier(curves: pd.DataFrame, margins: pd.DataFrame, order=None,
+                 outcome: str = "completes", ncols: int = 3):
+    """Probability of ``outcome`` against the limit margin ``min(u_max, |u_min|) / peak
+    demand``, one panel per design: the binned fractions with their binomial intervals
+    (gid ``binned``), the fitted logistic curve and its pointwise band (gid ``fitted``), the
+    target probability (dotted), margin 1 (the limits equal to the peak demand, grey) and,
+    where the target is reached, its margin with its interval (gid ``target_margin``; the
+    panel's title says "not reached" otherwise). The funnel panel adds the fraction of points
+    satisfying its feasibility condition (gid ``feasible``).
+
+    Parameters
+    ----------
+    curves : DataFrame
+        Rows of ``frontier_curves.parquet``.
+    margins : DataFrame
+        Rows of ``frontier_margins.parquet``.
+    order : sequence of str or None
+        Design labels in panel order; default their order in ``curves``.
+    outcome : str
+        ``completes``, ``inside_bounds`` or ``converged``.
+    ncols : int
+        Panels per row.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    names = list(order) if order is not None else list(dict.fromkeys(curves["controller"]))
+    nrows = max(1, -(-len(names) // ncols))
+    with style():
+        fig, axes = _figure(nrows, ncols, size=(3.3 * ncols, 2.7 * nrows + 0.6),
+                            sharex=True, sharey=True)
+        for ax in axes.ravel()[len(names):]:
+            ax.set_visible(False)
+        for ax, name in zip(axes.ravel(), names):
+            c = curves[(curves["controller"] == name) & (curves["outcome"] == outcome)]
+            b = c[(c["kind"] == "binned") & (c["n"] > 0)]
+            f = c[c["kind"] == "fitted"]
+            if len(f) and np.isfinite(f["fraction"]).any():
+                ax.fill_between(f["margin"], f["ci_low"], f["ci_high"], color=FRONTIER_COLOR,
+                                alpha=0.18, lw=0, gid="fitted_band")
+                ax.plot(f["margin"], f["fraction"], color=FRONTIER_COLOR, lw=1.5,
+                        gid="fitted", label="logistic fit")
+            err = np.vstack([b["fraction"] - b["ci_low"], b["ci_high"] - b["fraction"]])
+            ax.errorbar(b["margin"], b["fraction"], yerr=err, ls="none", marker="o", ms=3.5,
+                        color="0.15", capsize=2, lw=0.9, gid="binned",
+                        label="binned (Wilson)")
+            fe = curves[(curves["controller"] == name) & (curves["outcome"] == "feasible")
+                        & (curves["kind"] == "binned") & (curves["n"] > 0)]
+            if len(fe):
+                ax.plot(fe["margin"], fe["fraction"], ls="--", marker="s", ms=3,
+                        color=FEASIBLE_COLOR, lw=1.0, gid="feasible",
+                        label="feasibility condition holds")
+            m = margins[(margins["controller"] == name) & (margins["outcome"] == outcome)]
+            title = name
+            if len(m):
+                r = m.iloc[0]
+                ax.axhline(r["target"], color="0.4", ls=":", lw=0.9)
+                if r["status"] == "reached":
+                    ax.axvspan(r["ci_low"], r["ci_high"], color=SAT_COLOR, alpha=0.25, lw=0)
+                    ax.axvline(r["margin"], color=SAT_COLOR, lw=1.4, gid="target_margin")
+                    title += f"\n{r['target']:.0%} at {r['margin']:.2f}"
+                else:
+                    title += f"\n{r['target']:.0%}: {r['status']}"
+            ax.axvline(1.0, color=LIMIT_COLOR, lw=0.9, ls="-.", gid="demand")
+            ax.set_xscale("log")
+            ticks = [t for t in (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0)
+                     if len(c) and c["margin_low"].min() <= t <= c["margin_high"].max()]
+            ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+            ax.set_xticks([], minor=True)
+            if len(c):
+                ax.set_xlim(0.95 * c["margin_low"].min(), 1.05 * c["margin_high"].max())
+            ax.set_ylim(-0.03, 1.03)
+            ax.set_title(title, fontsize=9)
+        for ax in axes[-1]:
+            ax.set_xlabel("margin min($u_{max}$, $|u_{min}|$) / peak demand")
+        for ax in axes[:, 0]:
+            ax.set_ylabel(f"P({outcome.replace('_', ' ')})")
+        handles, labels = axes.ravel()[0].get_legend_handles_labels()
+        for ax in axes.ravel()[:len(names)]:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                if lab not in labels:
+                    handles.append(h)
+                    labels.append(lab)
+        if handles:
+            fig.legend(handles, labels, loc="outside lower center", ncol=len(labels),
+                       fontsize=8, frameon=False)
+        fig.suptitle(f"Where each design works: P({outcome.replace('_', ' ')}) against the "
+                     "limit margin", fontsize=10)
     return fig

@@ -95,6 +95,7 @@ from .settings import (
 )
 from .simulation import (
     claim_outcomes,
+    design_batch,
     design_outcome,
     match_errors,
     refine_claim4,
@@ -154,6 +155,7 @@ __all__ = [
     "deciders",
     "default_values",
     "design",
+    "design_batch",
     "design_configs",
     "design_fractions",
     "design_outcome",

@@ -21,6 +21,7 @@ from .settings import CLAIM_IDS, DESIGN_OF_ROLE, ROLES, SOBOL, CalibrationSettin
 
 __all__ = [
     "claim_outcomes",
+    "design_batch",
     "design_outcome",
     "match_errors",
     "refine_claim4",
@@ -40,6 +41,31 @@ def _run_point_batch(points: list[Point], with_baseline: bool = True,
     results = run_rk4(stack(problems))
     it = iter(results)
     return [{r: next(it) for r in rs} for rs in per]
+
+
+def design_batch(points: list[Point], parallel: bool = True) -> list[dict]:
+    """Simulate every benchmark design of each point (the STPPC and baseline runs and
+    :attr:`Point.designs`; not the claims' unsaturated baseline) in one kernel batch.
+
+    Parameters
+    ----------
+    points : list of Point
+        Design points (:func:`stppc.analysis.robustness.make_point`).
+    parallel : bool
+        Members of the batch in parallel (numba prange) or on one thread (the same results).
+
+    Returns
+    -------
+    list of dict
+        Per point, design label (``stppc``, ``ptftc``, the labels of :attr:`Point.designs`)
+        -> ``(Result, config)``.
+    """
+    per = [[(ctrl, role) for role, ctrl in DESIGN_OF_ROLE.items()]
+           + [(label, label) for label in p.designs] for p in points]
+    results = iter(run_rk4(stack([p.problem(role) for p, runs in zip(points, per)
+                                  for _, role in runs]), parallel=parallel))
+    return [{label: (next(results), p.config(role)) for label, role in runs}
+            for p, runs in zip(points, per)]
 
 
 def design_outcome(view: metrics.View, ctl: dict) -> dict:
