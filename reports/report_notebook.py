@@ -842,6 +842,144 @@ display(HTML(designs_figure(
     "compare")))
 
 # %% [markdown]
+# ## Where each design works
+#
+# The frontier stage (`python -m pipelines.frontier`, `conf/frontier.yaml`) samples the two
+# input limits as multiples of the peak torque the leader demands of each sampled plant
+# (`u_max` and `|u_min|`, each from 0.5 to 3 times it), the initial-error scale, the
+# disturbance amplitudes, F_inf and the robustness design's unknowns with a scrambled Sobol
+# design, and runs every design of the registry at every point. Below a margin of 1 the input
+# cannot produce what the leader demands for seconds at a time. The curves give, per design,
+# the probability of completing (reaching t_end) against the binding margin
+# min(u_max, |u_min|) / peak demand: binned fractions with Wilson intervals and a logistic
+# fit in log(margin); the table gives the margin at which the fit reaches the target
+# probability, with its delta-method interval, or that it is not reached in the sampled range
+# (`frontier_margins.parquet`). `make reproduce` runs a reduced study; `make frontier` the
+# full one, which is shown when it is there.
+
+# %%
+try:  # make frontier's full study when it is there, else make reproduce's (as the figures)
+    FR = store.frontier_run(R) or R / "frontier"
+except store.RunDamaged as exc:  # said in red, never replaced by the other run
+    FR = exc.run_dir
+    _STATES[FR] = ("damaged", None, str(exc))
+    BROKEN[FR] = str(exc)
+fmargins = load("frontier_margins.parquet", FR)
+fpoints = load("frontier_points.parquet", FR)
+#: Outcomes of frontier_margins.parquet shown as columns: (outcome, header).
+FRONTIER_COLS = (("completes", "completes"), ("inside_bounds", "inside own bounds after T_a"),
+                 ("converged", "converged after T_b"))
+
+
+def margin_cell(r):
+    """The target margin of one row of frontier_margins.parquet, as text."""
+    if r["status"] == "reached":
+        return f"{r['margin']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]"
+    if r["status"] == "separated":
+        return f"between {r['ci_low']:.2f} and {r['ci_high']:.2f} (outcomes separated)"
+    if r["status"] == "below range":
+        return f"below {r['range_low']:g} (reached at every sampled margin)"
+    return f"not reached up to {r['range_high']:g}"
+
+
+def above_cell(r):
+    """The fraction holding above margin 1, with its interval and counts."""
+    if r["n_above_1"] == 0:
+        return "no point above 1"
+    return (f"{r['fraction_above_1']:.3f} [{r['ci_low_above_1']:.3f}, "
+            f"{r['ci_high_above_1']:.3f}] ({r['holds_above_1']} of {r['n_above_1']})")
+
+
+def frontier_table():
+    m = fmargins
+    rows = []
+    for ctrl in dict.fromkeys(m["controller"]):
+        d = m[m["controller"] == ctrl].set_index("outcome")
+        row = {"design": ctrl}
+        for o, head in FRONTIER_COLS:
+            if o in d.index:
+                row[f"{head}: {d.loc[o, 'target']:.0%} margin [CI]"] = margin_cell(d.loc[o])
+        if "completes" in d.index:
+            row["completes above margin 1 [CI]"] = above_cell(d.loc["completes"])
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def frontier_text():
+    """What frontier_margins.parquet and frontier_points.parquet say, sentence by sentence."""
+    m = fmargins[fmargins["outcome"] == "completes"]
+    target = f"{m['target'].iloc[0]:.0%}"
+    out = []
+    reached = m[m["status"] == "reached"]
+    if len(reached):
+        out.append(f"{target} completion is reached inside the sampled range by "
+                   + and_list(f"`{r.controller}` at margin {r.margin:.2f} "
+                              f"[{r.ci_low:.2f}, {r.ci_high:.2f}]"
+                              for r in reached.sort_values("margin").itertuples()) + ".")
+    below = m[m["status"] == "below range"]
+    if len(below):
+        out.append(and_list(f"`{c}`" for c in below["controller"])
+                   + f" complete{'s' if len(below) == 1 else ''} at {target} or more already "
+                   f"at the lowest sampled margin ({below['range_low'].iloc[0]:g}).")
+    never = m[m["status"].isin(["not reached in range", "separated"])]
+    if len(never):
+        out.append(and_list(f"`{c}`" for c in never["controller"])
+                   + f" do{'es' if len(never) == 1 else ''} not reach {target} completion "
+                   f"up to margin {never['range_high'].iloc[0]:g}.")
+    above = m[m["n_above_1"] > 0]
+    if len(above):
+        out.append("Once both limits exceed the peak demand (margin > 1) the designs complete "
+                   "at these fractions of the points: "
+                   + and_list(f"`{r.controller}` {r.fraction_above_1:.3f} "
+                              f"[{r.ci_low_above_1:.3f}, {r.ci_high_above_1:.3f}]"
+                              for r in above.itertuples()) + ".")
+    if fpoints is not None and "funnel_feasible" in fpoints and \
+            (fpoints["controller"] == "funnel").any():
+        fu = fpoints[fpoints["controller"] == "funnel"]
+        feas = fu["funnel_feasible"].astype(bool)
+        done = fu["completes"].astype(bool)
+        parts = [(f"The funnel design's feasibility condition holds at {int(feas.sum())} "
+                  f"of {len(fu)} points")]
+        if feas.any():
+            parts.append(f"it completes at {int(done[feas].sum())} of {int(feas.sum())} of "
+                         "them")
+        if (~feas).any():
+            parts.append(f"at {int(done[~feas].sum())} of {int((~feas).sum())} points where "
+                         "the condition fails")
+        agree = float((feas == done).mean())
+        out.append("; ".join(parts) + f": completion agrees with the condition at "
+                   f"{agree:.1%} of the points (the condition is "
+                   + ("never contradicted by a completed run" if not (done & ~feas).any()
+                      else "not necessary: runs complete without it")
+                   + ("" if not (feas & ~done).any() else
+                      ", and not sufficient: runs fail where it holds") + ").")
+    return " ".join(out)
+
+
+if FR in BROKEN:
+    display(HTML(damaged_box(BROKEN[FR])))
+elif fmargins is None:
+    display(HTML(missing_box(f"{FR.name}/frontier_margins.parquet (run make reproduce or "
+                             "make frontier)")))
+else:
+    frec = run_record(FR) or {}
+    display(HTML(diff_box("frontier", "Every table of this section")))
+    display(Markdown(
+        f"From `{FR.name}/`: **{frec.get('n_samples', '?')} Sobol points**, "
+        f"{frec.get('n_runs', '?')} runs (config hash "
+        f"`{str(frec.get('config_hash', '?'))[:12]}`)."))
+    display(HTML(frontier_table().to_html(index=False, classes="frontier",
+                                          table_id="frontier-margins")))
+    display(Markdown(frontier_text()))
+display(HTML(designs_figure(
+    "extra_frontier",
+    f"Where each design works: the probability of completing against the binding limit "
+    f"margin min(u_max, |u_min|) / peak demand ({FR.name}/frontier_curves.parquet): binned "
+    "fractions with Wilson intervals, the logistic fit with its pointwise band, the target "
+    "margin and its interval (orange), margin 1 (dash-dotted); the funnel panel also shows "
+    "where its feasibility condition holds (green).", "frontier")))
+
+# %% [markdown]
 # ## Reconstruction choices and assumptions register
 #
 # Rendered from `reports/reconstruction.md`: how each garbled equation was read, the default
@@ -891,7 +1029,7 @@ now = tracking.code_version()
 if scen is None:
     display(HTML(missing_box("the scenario table: overrides and differences of each stage")))
 prov = (scen or {}).get("stages") or [{"stage": s, "status": "?"} for s in (
-    "simulate", "compare", "ablate", "robustness", "figures", "report")]
+    "simulate", "compare", "ablate", "robustness", "frontier", "figures", "report")]
 rows = []
 for row in prov:
     code = ({"git_commit": now["git_commit"], "git_dirty": now["git_dirty"],

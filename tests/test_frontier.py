@@ -250,3 +250,37 @@ def test_frontier_figure_from_the_tables(small_cfg, tmp_path):
     marked = sum(any(a.get_gid() == "target_margin" for a in ax.get_children())
                  for ax in axes)
     assert marked == len(reached)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_report_section_is_computed_from_the_frontier_tables(small_cfg, tmp_path):
+    """The report's section "Where each design works": its table and sentences from
+    frontier_margins.parquet and frontier_points.parquet of the result set (no figures run:
+    the figure is said to be missing)."""
+    import re
+
+    from stppc.stages.frontier import frontier_stage
+    from stppc.stages.report import report_stage
+    from tests.stage_configs import commit_run
+
+    res, out = tmp_path / "results", tmp_path / "build" / "report.html"
+    commit_run(res / "simulate", {"stage": "simulate", "status": "ok",
+                                  "config": compose_stage("config", ["out_dir=x"]),
+                                  "overrides": []})
+    frontier_stage({**small_cfg, "out_dir": str(res / "frontier")}, res / "frontier")
+    report_stage(compose_stage("report", [
+        f"results={res}", f"figures={tmp_path / 'figures'}", f"out={out}",
+        f"bench={tmp_path / 'bench.parquet'}"]))
+    page = out.read_text()
+    assert "Where each design works" in page and 'id="frontier-margins"' in page
+    text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", page[page.index("Where each design"):]))
+    t = _tables(res / "frontier")
+    m = t[fr.MARGINS_FILE]
+    done = m[m["outcome"] == "completes"]
+    for r in done.itertuples():
+        assert f"{r.holds_above_1} of {r.n_above_1}" in text, r.controller
+    fu = t[fr.POINTS_FILE].query("controller == 'funnel'")
+    feas = int(fu["funnel_feasible"].astype(bool).sum())
+    assert f"condition holds at {feas} of {len(fu)} points" in text
+    assert "16 Sobol points" in text

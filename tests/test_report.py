@@ -120,7 +120,7 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     assert "Not the paper scenario" in top
     assert "solver.t_end=8.0 compare:controller.c=[60.0,58.0]" in top
     assert "compare controller.c [60.0,58.0] [52.0,58.0]" in top
-    for stage in ("simulate", "compare", "ablate", "robustness"):  # not run: no row
+    for stage in ("simulate", "compare", "ablate", "robustness", "frontier"):  # not run: no row
         assert (f"{stage} solver.t_end 8.0 20.0" in top) == (stage in ("simulate", "compare"))
     for name, fig in doc.figures.items():  # beside each figure: the values of its stage
         assert "did not run the paper scenario" in fig["text"] and "solver.t_end = 8.0" in \
@@ -129,7 +129,8 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     assert "controller.c = [60.0,58.0]" in doc.figures["fig3"]["text"]  # its claims' verdicts
     assert all("controller.c" in r["cells"][-1] for r in doc.scorecard)  # beside each claim
     prov = {r["cells"][0]: r["cells"] for r in doc.provenance}
-    assert list(prov) == ["simulate", "compare", "ablate", "robustness", "figures", "report"]
+    assert list(prov) == ["simulate", "compare", "ablate", "robustness", "frontier", "figures",
+                          "report"]
     assert prov["compare"][2] == "solver.t_end=8.0 controller.c=[60.0,58.0]"
     assert prov["ablate"][1] == "not run" and prov["figures"][2] == 'dpi=150 formats=["png"]'
 

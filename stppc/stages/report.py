@@ -12,8 +12,8 @@ from the stage's default config. It is written beside the HTML file, listed in t
 manifest and copied into the record (``report.json``, key ``scenario``).
 
 Keyed like the figures stage (:func:`stppc.store.derived.stage_key`): the sha256 of every input
-(tables, figure PNGs, the figures' run record, the reconstruction notes, the benchmark and
-robustness tables when present, the tolerance gate's golden files), of the scenario table,
+(tables, figure PNGs, the figures' run record, the reconstruction notes, the benchmark,
+robustness and frontier tables when present, the tolerance gate's golden files), of the scenario table,
 and of the notebook and the code in :data:`CODE`. An unchanged key with an intact HTML file
 reuses the report and writes nothing.
 
@@ -36,7 +36,7 @@ from .. import ROOT
 from ..errors import ConfigError
 from ..store import commit as store
 from ..store import io, tracking
-from ..store.commit import ROBUSTNESS_RUNS
+from ..store.commit import FRONTIER_RUNS, ROBUSTNESS_RUNS
 from ..store.derived import cached_record, file_digest, scratch_file, stage_key
 from .figures import damage_error, damaged_inputs, input_paths
 from .provenance import provenance
@@ -95,7 +95,7 @@ def inputs(cfg: dict) -> dict:
     found = {f"results/{rel}": r / rel for rel in TABLES}
     found.update({f"figures/{p.name}": p for p in sorted(fig.glob("*.png"))})
     found["figures/run.json"] = fig / tracking.RECORD_NAME
-    for sub in ROBUSTNESS_RUNS:  # either may be the one the notebook shows
+    for sub in ROBUSTNESS_RUNS + FRONTIER_RUNS:  # either may be the one the notebook shows
         found.update({f"{sub}/{p.name}": p for p in sorted((r / sub).glob("*.parquet"))})
         found[f"{sub}/run.json"] = r / sub / tracking.RECORD_NAME
     found["reconstruction"] = Path(cfg["reconstruction"])
