@@ -284,3 +284,19 @@ def test_report_section_is_computed_from_the_frontier_tables(small_cfg, tmp_path
     feas = int(fu["funnel_feasible"].astype(bool).sum())
     assert f"condition holds at {feas} of {len(fu)} points" in text
     assert "16 Sobol points" in text
+
+
+@pytest.mark.unit
+def test_the_full_study_is_the_one_shown_when_it_is_there(tmp_path):
+    from stppc.store import commit
+
+    res = tmp_path / "results"
+    assert commit.frontier_run(res) is None
+    for name in ("frontier", "frontier_full"):
+        staging = commit.Staging(res / name, None)
+        staging.write_parquet(pd.DataFrame({"x": [1.0]}), "frontier_margins.parquet")
+        staging.commit({"stage": "frontier", "status": "ok"})
+    assert commit.frontier_run(res) == res / "frontier_full"
+    (res / "frontier_full" / "frontier_margins.parquet").write_bytes(b"damaged")
+    with pytest.raises(commit.RunDamaged):  # never passed over for the reduced one
+        commit.frontier_run(res)

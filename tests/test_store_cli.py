@@ -128,4 +128,4 @@ def test_reproduce_with_a_file_for_its_output_stops_before_any_stage(tmp_path, f
     p = _run(["pipelines.reproduce", flag, str(f)], cwd=tmp_path)
     assert p.returncode == 2
     assert _one_line(p) == f"error: {flag} {f}: is a file"
-    assert "[1/6]" not in p.stdout and sorted(q.name for q in tmp_path.iterdir()) == ["out"]
+    assert "[1/" not in p.stdout and sorted(q.name for q in tmp_path.iterdir()) == ["out"]

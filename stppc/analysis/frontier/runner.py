@@ -12,6 +12,7 @@ the lock holder stays the only writer.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable
 
 from .settings import settings_of
@@ -23,12 +24,15 @@ __all__ = ["dask_client", "run_chunks"]
 def dask_client(scheduler: str | None, workers: int, processes: bool):
     """A ``dask.distributed.Client``: connected to ``scheduler``, or to a new
     ``LocalCluster`` of ``workers`` single-threaded workers (``processes`` False: threads of
-    this process) that closes with the client."""
+    this process) that closes with the client, its lifecycle log lines (scheduler, nanny)
+    below warnings."""
     # deferred: dask is an optional dependency (the dask extra); only this runner needs it
     from dask.distributed import Client, LocalCluster
 
     if scheduler is not None:
         return Client(scheduler)
+    # the local cluster's start and stop lines (scheduler, nanny, comms) are not the study's
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
                            dashboard_address=None)
     client = Client(cluster)
