@@ -852,7 +852,8 @@ display(HTML(designs_figure(
 # cannot produce what the leader demands for seconds at a time. The curves give, per design,
 # the probability of completing (reaching t_end) against the binding margin
 # min(u_max, |u_min|) / peak demand: binned fractions with Wilson intervals and a logistic
-# fit in log(margin); the table gives the margin at which the fit reaches the target
+# fit in log(margin) with a ceiling (the level the curve levels off at, kept when a
+# likelihood-ratio test prefers it to 1); the table gives the margin at which the fit reaches the target
 # probability, with its delta-method interval, or that it is not reached in the sampled range
 # (`frontier_margins.parquet`). `make reproduce` runs a reduced study; `make frontier` the
 # full one, which is shown when it is there.
@@ -900,7 +901,12 @@ def frontier_table():
             if o in d.index:
                 row[f"{head}: {d.loc[o, 'target']:.0%} margin [CI]"] = margin_cell(d.loc[o])
         if "completes" in d.index:
-            row["completes above margin 1 [CI]"] = above_cell(d.loc["completes"])
+            r = d.loc["completes"]
+            row["completion levels off at [CI]"] = (
+                f"{r['ceiling']:.3f} [{r['ceiling_low']:.3f}, {r['ceiling_high']:.3f}]"
+                if pd.notna(r["ceiling_low"]) else
+                ("1 (no lower ceiling)" if pd.notna(r["ceiling"]) else "n/a"))
+            row["completes above margin 1 [CI]"] = above_cell(r)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -926,6 +932,13 @@ def frontier_text():
         out.append(and_list(f"`{c}`" for c in never["controller"])
                    + f" do{'es' if len(never) == 1 else ''} not reach {target} completion "
                    f"up to margin {never['range_high'].iloc[0]:g}.")
+    flat = never[never["ceiling_low"].notna()]
+    if len(flat):
+        out.append("Their fitted completion levels off, whatever the margin, at "
+                   + and_list(f"`{r.controller}` {r.ceiling:.3f} [{r.ceiling_low:.3f}, "
+                              f"{r.ceiling_high:.3f}]" for r in flat.itertuples())
+                   + ": they fail at a share of the points for reasons other than the "
+                   "limits (the other sampled unknowns).")
     above = m[m["n_above_1"] > 0]
     if len(above):
         out.append("Once both limits exceed the peak demand (margin > 1) the designs complete "

@@ -300,3 +300,22 @@ def test_the_full_study_is_the_one_shown_when_it_is_there(tmp_path):
     (res / "frontier_full" / "frontier_margins.parquet").write_bytes(b"damaged")
     with pytest.raises(commit.RunDamaged):  # never passed over for the reduced one
         commit.frontier_run(res)
+
+
+@pytest.mark.unit
+def test_a_curve_that_levels_off_below_the_target_never_reaches_it():
+    rng = np.random.default_rng(13)
+    m = rng.uniform(0.5, 3.0, 4000)
+    y = rng.random(m.size) < 0.75 * special.expit(-1.0 + 10.0 * np.log(m))
+    fit = fr.fit_logistic(m, y)
+    assert fit.ceiling_fitted and abs(fit.c - 0.75) < 0.03
+    lo, hi = fit.ceiling_ci()
+    assert lo < 0.75 < hi
+    t = fr.target_margin(m, y, 0.95, 0.5, 3.0)
+    assert t["status"] == "not reached in range" and t["ceiling"] == pytest.approx(fit.c)
+    # the plain curve would claim it: it must reach 1, so it stretches to do so
+    plain = fr.fit_logistic(m, y, ceiling=False)
+    assert math.isfinite(fr.margin_at(plain, 0.95)[0])
+    # a curve without a ceiling is not given one
+    y1 = rng.random(m.size) < special.expit(-1.0 + 10.0 * np.log(m))
+    assert not fr.fit_logistic(m, y1).ceiling_fitted

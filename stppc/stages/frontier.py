@@ -74,11 +74,12 @@ def frontier_stage(cfg: dict, out_dir, overrides=None, client=None) -> dict:
     rec = tracking.tracked_run("frontier", cfg, out_dir,
                                lambda c, staging: _frontier_into(c, staging, client), overrides,
                                n_runs=_batch_runs(cfg, s), validate=_validate)
-    if not rec.get("reused"):  # committed: its chunks have served
+    if not rec.get("reused"):  # committed: its chunks have served (the key it computed them
+        # under, recorded: the code may have changed while it ran)
         target = commit.check_target(cfg.get("out_dir") if out_dir is None else out_dir,
                                      stage="frontier")
         with commit.lock(target, rec.get("config_hash") or "", "frontier"):
-            ChunkStore(target, chunk_key(cfg)).clear()
+            ChunkStore(target, rec["chunks"]["key"]).clear()
     rec.setdefault("n_chunks", n)
     return rec
 

@@ -726,7 +726,7 @@ def fig_frontier(curves: pd.DataFrame, margins: pd.DataFrame, order=None,
     (gid ``binned``), the fitted logistic curve and its pointwise band (gid ``fitted``), the
     target probability (dotted), margin 1 (the limits equal to the peak demand, grey) and,
     where the target is reached, its margin with its interval (gid ``target_margin``; the
-    panel's title says "not reached" otherwise). The funnel panel adds the fraction of points
+    panel's title says "not reached" otherwise, and where the fitted curve levels off). The funnel panel adds the fraction of points
     satisfying its feasibility condition (gid ``feasible``).
 
     Parameters
@@ -781,6 +781,8 @@ def fig_frontier(curves: pd.DataFrame, margins: pd.DataFrame, order=None,
                     ax.axvspan(r["ci_low"], r["ci_high"], color=SAT_COLOR, alpha=0.25, lw=0)
                     ax.axvline(r["margin"], color=SAT_COLOR, lw=1.4, gid="target_margin")
                     title += f"\n{r['target']:.0%} at {r['margin']:.2f}"
+                elif r["status"] == "not reached in range" and r.get("ceiling", 1.0) < 1.0:
+                    title += f"\n{r['target']:.0%}: not reached (levels off at {r['ceiling']:.2f})"
                 else:
                     title += f"\n{r['target']:.0%}: {r['status']}"
             ax.axvline(1.0, color=LIMIT_COLOR, lw=0.9, ls="-.", gid="demand")
