@@ -900,13 +900,14 @@ def frontier_table():
         for o, head in FRONTIER_COLS:
             if o in d.index:
                 row[f"{head}: {d.loc[o, 'target']:.0%} margin [CI]"] = margin_cell(d.loc[o])
-        if "completes" in d.index:
+        if "completes" in d.index and "ceiling_low" in d.columns:
             r = d.loc["completes"]
             row["completion levels off at [CI]"] = (
                 f"{r['ceiling']:.3f} [{r['ceiling_low']:.3f}, {r['ceiling_high']:.3f}]"
                 if pd.notna(r["ceiling_low"]) else
                 ("1 (no lower ceiling)" if pd.notna(r["ceiling"]) else "n/a"))
-            row["completes above margin 1 [CI]"] = above_cell(r)
+        if "completes" in d.index:
+            row["completes above margin 1 [CI]"] = above_cell(d.loc["completes"])
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -932,7 +933,7 @@ def frontier_text():
         out.append(and_list(f"`{c}`" for c in never["controller"])
                    + f" do{'es' if len(never) == 1 else ''} not reach {target} completion "
                    f"up to margin {never['range_high'].iloc[0]:g}.")
-    flat = never[never["ceiling_low"].notna()]
+    flat = never[never["ceiling_low"].notna()] if "ceiling_low" in never else never[:0]
     if len(flat):
         out.append("Their fitted completion levels off, whatever the margin, at "
                    + and_list(f"`{r.controller}` {r.ceiling:.3f} [{r.ceiling_low:.3f}, "
