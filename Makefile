@@ -9,7 +9,7 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report notebook check golden robustness tradeoff lint clean mutants
+.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report notebook check golden robustness tradeoff frontier lint clean mutants
 
 help:
 	@echo "make reproduce  - every stage of the paper reproduction, then the report (NAME=, ARGS=, FORCE=1)"
@@ -40,7 +40,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# simulate, compare, ablate, robustness, tradeoff, figures, report in one process; unchanged stages are
+# simulate, compare, ablate, robustness, tradeoff, frontier, figures, report in one process; unchanged stages are
 # reused. Hydra overrides for the simulation stages: make reproduce ARGS="saturation.u_max=25";
 # for one stage only: ARGS="compare:baseline.T_p=2.5 figures:dpi=300". NAME=umax25 keeps the
 # run apart (results/umax25/, reports/build/umax25/); a result set built with other overrides
@@ -90,6 +90,13 @@ robustness: $(STAMP)
 # sweep of make reproduce
 tradeoff: $(STAMP)
 	$(PY) -m pipelines.tradeoff out_dir=results/paper/tradeoff_full $(ARGS)
+
+# where each design works against the limit margin (conf/frontier.yaml): the full study
+# (4096 points) into results/paper/frontier_full/, which the figures and the report then show;
+# on a Dask cluster: make frontier ARGS="frontier.runner=dask frontier.scheduler=tcp://host:8786";
+# an interrupted study resumes from its finished chunks
+frontier: $(STAMP)
+	$(PY) -m pipelines.frontier out_dir=results/paper/frontier_full $(ARGS)
 
 figures: $(STAMP)
 	$(PY) -m pipelines.figures $(ARGS)

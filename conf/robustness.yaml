@@ -14,6 +14,7 @@ defaults:
   - controller@baseline: ptftc
   - solver: rk4
   - scenario: paper
+  - unknowns@robustness.parameters: robustness
   - observer: null
   - aux: null
   - shift: null

@@ -19,6 +19,7 @@ defaults:
   - observer: null
   - aux: null
   - shift: null
+  - unknowns@robustness.parameters: robustness   # the unknowns: conf/unknowns/robustness.yaml
   - sobol: robustness   # the robustness stage's design points: conf/sobol/robustness.yaml
   - override hydra/job_logging: stdout
   - _self_

@@ -8,6 +8,7 @@ exactly as its own entry point would, so results are shared with the stand-alone
 3. ablate    -> ``<results>/ablate/``    (the standard ablation set, ``ablation_summary``)
 4. robustness -> ``<results>/robustness/`` (a reduced Sobol design over the unknowns)
 5. tradeoff  -> ``<results>/tradeoff/``  (a reduced sweep of STPPC's auxiliary-system rates)
+6. frontier  -> ``<results>/frontier/``  (a reduced feasibility-frontier study of every design)
 6. figures   -> ``<build>/figures/``     (fig1..fig8 and extras, PNG and PDF)
 7. report    -> ``<build>/report.html``  (and its record ``report.json``)
 
@@ -74,6 +75,7 @@ from stppc.stages.provenance import (  # noqa: F401  (the driver's names, re-exp
     CONFIG_NAME,
     DRIVER_DEFAULTS,
     PATH_KEYS,
+    REDUCED_FRONTIER,
     REDUCED_ROBUSTNESS,
     REDUCED_TRADEOFF,
     SIM_STAGES,
@@ -116,7 +118,7 @@ def hydra_session():
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    for stage in ("compare", "robustness", "tradeoff"):  # their modules register their schemas
+    for stage in ("compare", "robustness", "tradeoff", "frontier"):  # they register schemas
         if _stage_present(stage):
             __import__(f"pipelines.{stage}")
     if GlobalHydra.instance().is_initialized():
@@ -333,8 +335,12 @@ def run_tradeoff(ctx: Context) -> Outcome:
     return _schema_stage(ctx, "tradeoff", "tradeoff tables")
 
 
+def run_frontier(ctx: Context) -> Outcome:
+    return _schema_stage(ctx, "frontier", "frontier tables")
+
+
 RUNNERS = {"simulate": run_simulate, "compare": run_compare, "ablate": run_ablate,
-           "robustness": run_robustness, "tradeoff": run_tradeoff,
+           "robustness": run_robustness, "tradeoff": run_tradeoff, "frontier": run_frontier,
            "figures": run_figures, "report": run_report}
 
 

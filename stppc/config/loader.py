@@ -55,6 +55,7 @@ SCHEMAS = {
     "compare_schema": ("stppc.analysis.comparison", "CompareConfig"),
     "robustness_schema": ("stppc.analysis.robustness", "RobustnessConfig"),
     "tradeoff_schema": ("stppc.analysis.tradeoff", "TradeoffConfig"),
+    "frontier_schema": ("stppc.analysis.frontier", "FrontierConfig"),
 }
 #: Config names whose root is a plain mapping: checked against these schemas (by name).
 UNTYPED = ("figures", "report")

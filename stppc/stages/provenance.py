@@ -12,17 +12,18 @@ import json
 from pathlib import Path
 
 from ..config import loader
-from ..store.commit import robustness_run, tradeoff_run
+from ..store.commit import frontier_run, robustness_run, tradeoff_run
 from ..store.tracking import NON_SEMANTIC_KEYS, semantic_overrides
 
-__all__ = ["CONFIG_NAME", "DRIVER_DEFAULTS", "PATH_KEYS", "REDUCED_ROBUSTNESS",
-           "REDUCED_TRADEOFF", "SIM_STAGES",
+__all__ = ["CONFIG_NAME", "DRIVER_DEFAULTS", "PATH_KEYS", "REDUCED_FRONTIER",
+           "REDUCED_ROBUSTNESS", "REDUCED_TRADEOFF", "SIM_STAGES",
            "STAGES", "args_text", "differences", "flatten", "provenance", "read_record",
            "recorded_overrides", "reference_config"]
 
 CONF_DIR = loader.CONF_DIR
-STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff", "figures", "report")
-SIM_STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff")
+STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff", "frontier", "figures",
+          "report")
+SIM_STAGES = ("simulate", "compare", "ablate", "robustness", "tradeoff", "frontier")
 #: the reduced robustness design that make reproduce runs (make robustness runs the full one)
 REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
                       "robustness.calibration.maxiter=8"]
@@ -30,13 +31,17 @@ REDUCED_ROBUSTNESS = ["robustness.samples=64", "robustness.check_samples=8",
 #: runs the full grid): 3 x 3 tunings at the 64 points of the reduced robustness design
 REDUCED_TRADEOFF = ["tradeoff.b_l=[0.5,2.0,10.0]", "tradeoff.b_u=[0.5,2.0,10.0]",
                     "robustness.samples=64"]
+#: the reduced frontier study that make reproduce runs (make frontier runs the full one): 128
+#: points, output every 0.02 s
+REDUCED_FRONTIER = ["frontier.samples=128", "frontier.sample_dt=0.02"]
 #: Overrides the driver itself gives a stage (part of its default, not the user's): a user
 #: override of the same key replaces them.
-DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS, "tradeoff": REDUCED_TRADEOFF}
+DRIVER_DEFAULTS = {"robustness": REDUCED_ROBUSTNESS, "tradeoff": REDUCED_TRADEOFF,
+                   "frontier": REDUCED_FRONTIER}
 #: The Hydra config each stage composes.
 CONFIG_NAME = {"simulate": "config", "compare": "compare", "ablate": "ablate",
-               "robustness": "robustness", "tradeoff": "tradeoff", "figures": "figures",
-               "report": "report"}
+               "robustness": "robustness", "tradeoff": "tradeoff", "frontier": "frontier",
+               "figures": "figures", "report": "report"}
 #: Keys of the figures and report configs that only say where files are or how long to wait:
 #: not a difference from the paper scenario worth reporting.
 PATH_KEYS = ("results", "figures", "out", "out_dir", "notebook", "reconstruction", "bench",
@@ -133,7 +138,7 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     Reads the run records under ``results`` (simulate, compare, ablate, and robustness: the
     run :func:`stppc.store.commit.robustness_run` picks, as the report shows it: the full
     design in ``robustness_full/`` when anything is there, else the reduced one of ``make
-    reproduce``) and ``figures/run.json``, and compares each stage's resolved config with
+    reproduce``; frontier likewise, :func:`stppc.store.commit.frontier_run`) and ``figures/run.json``, and compares each stage's resolved config with
     :func:`reference_config`. Reads files only and composes configs; a robustness run that
     does not verify raises :class:`stppc.store.commit.RunDamaged`.
 
@@ -143,7 +148,7 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
         ``paper``: True when no computing stage differs from its default; ``args``: the
         recorded overrides as ``make reproduce ARGS`` (``STAGE:key=value`` for a single
         stage); ``stages``: one row per stage (simulate, compare, ablate, robustness,
-        tradeoff, figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
+        tradeoff, frontier, figures, report) with ``status``, ``overrides``, ``differences`` (``key``,
         ``value``, ``default``), config hash and code version.
     """
     r, fig = Path(results), Path(figures)
@@ -157,6 +162,9 @@ def provenance(results, figures, report_cfg: dict | None = None) -> dict:
     tr = tradeoff_run(r) or r / "tradeoff"
     rows.append(_run_row("tradeoff", tr, read_record(tr / "run.json"),
                          () if tr.name == "tradeoff_full" else None))
+    fr = frontier_run(r) or r / "frontier"
+    rows.append(_run_row("frontier", fr, read_record(fr / "run.json"),
+                         () if fr.name == "frontier_full" else None))
     rows.append(_figures_row(fig, read_record(fig / "run.json")))
     rows.append(_report_row(report_cfg))
     scenario = [x for x in rows if x["stage"] in SIM_STAGES]

@@ -76,6 +76,7 @@ from .osutil import _FAULT, fault_point, host_name, process_alive  # noqa: F401 
 __all__ = [
     "ATTEMPTS",
     "CONTAINER_EXTRAS",
+    "FRONTIER_RUNS",
     "LOCK_NAME",
     "MOVED_ASIDE",
     "NAME_MAX",
@@ -101,11 +102,13 @@ __all__ = [
     "damage_text",
     "file_sha256",
     "forget_digests",
+    "frontier_run",
     "holder",
     "leftovers",
     "load_verified",
     "lock",
     "manifest",
+    "preferred_run",
     "read_table",
     "record_attempt",
     "record_stage",
@@ -132,6 +135,9 @@ ROBUSTNESS_RUNS = ("robustness_full", "robustness")
 #: The tradeoff stage's runs, the same way: the full grid of ``make tradeoff``
 #: (``tradeoff_full/``), then the reduced sweep of ``make reproduce``.
 TRADEOFF_RUNS = ("tradeoff_full", "tradeoff")
+#: The frontier stage's runs in a result set, likewise: ``make frontier``'s full study
+#: (``frontier_full/``), then the reduced one of ``make reproduce``.
+FRONTIER_RUNS = ("frontier_full", "frontier")
 SIDECAR_SUFFIX = ".stppc"
 LOCK_NAME = "lock"
 SWEEP_LOCK_NAME = "sweep.lock"
@@ -929,7 +935,7 @@ def robustness_run(results) -> Path | None:
         When the chosen run does not verify (:func:`verify`) or is a run of another stage:
         the message names the file and why, ``run_dir`` is the chosen run.
     """
-    return _shown_run(results, ROBUSTNESS_RUNS, "robustness")
+    return preferred_run(results, ROBUSTNESS_RUNS, "robustness")
 
 
 def tradeoff_run(results) -> Path | None:
@@ -937,10 +943,26 @@ def tradeoff_run(results) -> Path | None:
     :data:`TRADEOFF_RUNS` that is not absent (``tradeoff_full/`` of ``make tradeoff``, else
     the reduced ``tradeoff/``), by the rule of :func:`robustness_run`; None when neither holds
     anything. Raises :class:`RunDamaged` when the chosen run does not verify."""
-    return _shown_run(results, TRADEOFF_RUNS, "tradeoff")
+    return preferred_run(results, TRADEOFF_RUNS, "tradeoff")
 
 
-def _shown_run(results, names, stage: str) -> Path | None:
+def frontier_run(results) -> Path | None:
+    """The frontier run of the result set ``results`` that its readers show: the full study
+    in ``frontier_full/`` whenever anything is there, else the reduced one in ``frontier/``
+    (the rule of :func:`robustness_run`, :data:`FRONTIER_RUNS`); None when neither holds
+    anything. Raises :class:`RunDamaged` as :func:`robustness_run` does."""
+    return preferred_run(results, FRONTIER_RUNS, "frontier")
+
+
+def preferred_run(results, names, stage: str) -> Path | None:
+    """The first of the run directories ``names`` under ``results`` that is not absent
+    (:func:`run_state`), by presence only; None when all are absent.
+
+    Raises
+    ------
+    RunDamaged
+        When that run does not verify or is a run of a stage other than ``stage``.
+    """
     for name in names:
         run_dir = Path(results) / name
         state, rec, why = run_state(run_dir)
