@@ -801,32 +801,6 @@ def fig_tradeoff(table: pd.DataFrame, unit: str = "rad"):
     table : DataFrame
         ``tradeoff.parquet`` (``b_l``, ``b_u``, ``completed``, ``completion``,
         ``rms_median``, ``halfwidth_median``, ``pareto``, ``paper``).
-FRONTIER_COLOR = "#0072B2"
-FEASIBLE_COLOR = "#009E73"
-
-
-def fig_frontier(curves: pd.DataFrame, margins: pd.DataFrame, order=None,
-                 outcome: str = "completes", ncols: int = 3):
-    """Probability of ``outcome`` against the limit margin ``min(u_max, |u_min|) / peak
-    demand``, one panel per design: the binned fractions with their binomial intervals
-    (gid ``binned``), the fitted logistic curve and its pointwise band (gid ``fitted``), the
-    target probability (dotted), margin 1 (the limits equal to the peak demand, grey) and,
-    where the target is reached, its margin with its interval (gid ``target_margin``; the
-    panel's title says "not reached" otherwise, and where the fitted curve levels off). The funnel panel adds the fraction of points
-    satisfying its feasibility condition (gid ``feasible``).
-
-    Parameters
-    ----------
-    curves : DataFrame
-        Rows of ``frontier_curves.parquet``.
-    margins : DataFrame
-        Rows of ``frontier_margins.parquet``.
-    order : sequence of str or None
-        Design labels in panel order; default their order in ``curves``.
-    outcome : str
-        ``completes``, ``inside_bounds`` or ``converged``.
-    ncols : int
-        Panels per row.
 
     Returns
     -------
@@ -886,6 +860,39 @@ def fig_frontier(curves: pd.DataFrame, margins: pd.DataFrame, order=None,
         if norm is not None and sc is not None:
             cb = fig.colorbar(sc, ax=axes[0, 0])
             cb.set_label(f"median widest half-width after $T_a$ [{unit}]")
+    return fig
+
+
+FRONTIER_COLOR = "#0072B2"
+FEASIBLE_COLOR = "#009E73"
+
+
+def fig_frontier(curves: pd.DataFrame, margins: pd.DataFrame, order=None,
+                 outcome: str = "completes", ncols: int = 3):
+    """Probability of ``outcome`` against the limit margin ``min(u_max, |u_min|) / peak
+    demand``, one panel per design: the binned fractions with their binomial intervals
+    (gid ``binned``), the fitted logistic curve and its pointwise band (gid ``fitted``), the
+    target probability (dotted), margin 1 (the limits equal to the peak demand, grey) and,
+    where the target is reached, its margin with its interval (gid ``target_margin``; the
+    panel's title says "not reached" otherwise, and where the fitted curve levels off). The funnel panel adds the fraction of points
+    satisfying its feasibility condition (gid ``feasible``).
+
+    Parameters
+    ----------
+    curves : DataFrame
+        Rows of ``frontier_curves.parquet``.
+    margins : DataFrame
+        Rows of ``frontier_margins.parquet``.
+    order : sequence of str or None
+        Design labels in panel order; default their order in ``curves``.
+    outcome : str
+        ``completes``, ``inside_bounds`` or ``converged``.
+    ncols : int
+        Panels per row.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     names = list(order) if order is not None else list(dict.fromkeys(curves["controller"]))
     nrows = max(1, -(-len(names) // ncols))
