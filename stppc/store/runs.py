@@ -1,4 +1,4 @@
-"""Look at runs: ``python -m stppc.store.runs list | show RUN | compare RUN...``.
+"""Look at runs: ``python -m stppc.store.runs list | show RUN | compare RUN... | export``.
 
 ``RUN`` is a run directory or a prefix of a config hash. The commands build the catalog
 (:mod:`stppc.store.catalog`; columns in ``docs/CATALOG.md``) from the run records under ``results/``,
@@ -29,6 +29,13 @@ choose the group, those whose config holds what ``conf/aux/off.yaml`` sets
     per run and the change from the first run; a change beyond ``atol + rtol * |first|`` is
     marked ``!``. Then the config keys that differ. ``--changed``: only the rows that differ
     beyond the tolerance, one column per run (a value marked ``!`` where it differs).
+``export --mlflow URI [--experiment NAME]``
+    Log every run to MLflow (:mod:`stppc.store.mlflow_export`; the optional extra
+    ``stppc[mlflow]``): params from the config, metrics, tags, the record and figures as
+    artifacts; runs already there are skipped, runs that do not verify are not exported.
+    ``URI`` is a tracking URI or a directory (a ``file:`` store). Exit 1 when a run was
+    skipped because it does not verify; bad input (no mlflow package, an unusable store):
+    one line, exit 2.
 
 Every run is read through the store's verified-read path (:mod:`stppc.store.commit`): a run whose
 record or files do not verify is listed with status ``damaged`` and the reason (and none of
@@ -52,7 +59,7 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from . import catalog, io, tracking
+from . import catalog, io, mlflow_export, tracking
 from . import commit as store
 
 __all__ = [
@@ -72,6 +79,7 @@ __all__ = [
     "RunUnverified",
     "beyond",
     "cmd_compare",
+    "cmd_export",
     "cmd_list",
     "cmd_show",
     "column_for",
@@ -732,6 +740,20 @@ def cmd_compare(args, df: pd.DataFrame) -> int:
     return 0
 
 
+def cmd_export(args, df: pd.DataFrame) -> int:
+    """``runs export``: every run of the catalog to MLflow
+    (:func:`stppc.store.mlflow_export.export`); the exit status."""
+    if not args.mlflow:
+        raise RunNotFound("export needs --mlflow URI (a tracking URI, or a directory for a "
+                          "file: store)")
+    try:
+        summary = mlflow_export.export(df, args.mlflow, args.experiment
+                                       or mlflow_export.DEFAULT_EXPERIMENT)
+    except mlflow_export.ExportError as exc:
+        raise RunNotFound(str(exc)) from None
+    return EXIT_DAMAGED if summary.skipped else 0
+
+
 # ------------------------------------------------------------------------------ command line
 
 #: Options of every command, and of each command: (flags, argparse keywords).
@@ -769,6 +791,12 @@ OPTIONS = {
         (("--md",), {"action": "store_true", "help": "markdown table"}),
         (("--json",), {"action": "store_true", "help": "JSON output"}),
     ],
+    "export": [
+        (("--mlflow",), {"metavar": "URI", "help": "MLflow tracking URI, or a directory (a "
+                                                   "file: store); needs stppc[mlflow]"}),
+        (("--experiment",), {"metavar": "NAME", "help": "MLflow experiment (default: "
+                                                        f"{mlflow_export.DEFAULT_EXPERIMENT})"}),
+    ],
 }
 POSITIONALS = {"show": [("run", {})], "compare": [("runs", {"nargs": "+"})]}
 #: Prefix of the destinations of options given before the command.
@@ -798,9 +826,10 @@ def parser() -> argparse.ArgumentParser:
         if spec[0] not in seen:
             seen.add(spec[0])
             _add(ap, spec, _PRE)
-    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{list,show,compare}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{list,show,compare,export}")
     helps = {"list": "list runs", "show": "show one run record",
-             "compare": "metrics of runs side by side"}
+             "compare": "metrics of runs side by side",
+             "export": "log every run to MLflow"}
     for cmd, specs in OPTIONS.items():
         sp = sub.add_parser(cmd, help=helps[cmd], description=helps[cmd])
         for name, kw in POSITIONALS.get(cmd, []):
@@ -844,7 +873,8 @@ def main(argv=None) -> int:
     args = parse(argv)
     try:
         df = load_catalog(args.root, args.catalog, save=args.save)
-        return {"list": cmd_list, "show": cmd_show, "compare": cmd_compare}[args.cmd](args, df)
+        return {"list": cmd_list, "show": cmd_show, "compare": cmd_compare,
+                "export": cmd_export}[args.cmd](args, df)
     except RunNotFound as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_NOT_FOUND

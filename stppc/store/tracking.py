@@ -125,6 +125,7 @@ PRESENTATION_DIRS = ("stppc/viz/",)
 PRESENTATION_FILES = frozenset({
     "stppc/store/runs.py",  # python -m stppc.store.runs: lists and compares run records
     "stppc/store/catalog.py",  # the run catalog: reads records
+    "stppc/store/mlflow_export.py",  # runs export: copies verified records to MLflow
     "stppc/engine/progress.py",  # progress bars of the engine's loops
     "stppc/engine/preflight.py",  # estimates before a run: refuses one, never changes it
     "stppc/analysis/bench.py",  # make bench: timings, beside the code it times
