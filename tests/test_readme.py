@@ -482,6 +482,35 @@ def check_runs_compare(sb, cmd, p):
         assert "aux" in p.stdout
 
 
+def check_runs_export(sb, cmd, p):
+    """``runs export --mlflow DIR``: every run the catalog of the default roots lists (none
+    damaged) is logged, MLflow's own search reads them back, and a second export adds
+    nothing."""
+    import mlflow
+
+    from stppc.store import catalog
+
+    ok(p)
+    target = sb / re.search(r"--mlflow (\S+)", cmd.line)[1]
+    df = catalog.build([sb / r for r in catalog.DEFAULT_ROOTS], out=None)
+    n = int((df["status"] != catalog.DAMAGED).sum())
+    assert n >= 1 and re.search(rf"^export: {n} logged, 0 already there, 0 skipped",
+                                p.stdout, re.MULTILINE), p.stdout
+    saved = {k: os.environ.get(k) for k in ("MLFLOW_TRACKING_URI", "MLFLOW_ALLOW_FILE_STORE")}
+    os.environ.update(MLFLOW_TRACKING_URI=target.as_uri(), MLFLOW_ALLOW_FILE_STORE="true")
+    try:
+        assert len(mlflow.search_runs(experiment_names=["stppc"])) == n
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    again = sb.run(cmd.line)
+    ok(again)
+    assert f"export: 0 logged, {n} already there" in again.stdout, again.stdout
+
+
 def check_gate(sb, cmd, p):
     """``make check``: every gated quantity within tolerance (the count, which grows with the
     designs gated, as printed); the gain 10 % up: DRIFT in about a third of them (between a
@@ -558,6 +587,7 @@ CHECKS = [
     Check(r"\.venv/bin/python -m stppc\.store\.runs list .*", check_runs_list),
     Check(r"\.venv/bin/python -m stppc\.store\.runs show .*", check_runs_show),
     Check(r"\.venv/bin/python -m stppc\.store\.runs compare .*", check_runs_compare),
+    Check(r"\.venv/bin/python -m stppc\.store\.runs export --mlflow \S+", check_runs_export),
     Check(r"make notebook", check_notebook, real=True),
     Check(r"make check", check_gate),
     # real: the README quotes make's own report of the gate's exit status
