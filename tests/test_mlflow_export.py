@@ -278,3 +278,55 @@ def test_a_real_compare_run_exports_its_metrics_table_and_verdicts(tmp_path):
     again = run_cli("stppc.store.runs", "export", "--root", str(tmp_path / "results"),
                     "--mlflow", f"file:{store_dir}", cwd=tmp_path)
     assert again.returncode == 0 and "1 already there" in again.stdout.splitlines()[-1]
+
+
+def test_a_run_whose_every_attempt_failed_is_exported_as_failed(cfg, tmp_path, capsys):
+    """A run directory with failed attempts only is in the catalog (status failed, its latest
+    attempt's sealed record): an MLflow run of status FAILED with the error; an attempt
+    record edited after it was written is not exported."""
+    root = tmp_path / "runs"
+    for name in ("f", "g"):
+        rec = tracking.run_record(cfg, "simulate", "failed", tracking.Timer(),
+                                  extra={"error": f"ValueError: boom {name}"})
+        store.record_attempt(root / name, rec)
+    edited = store.attempts(root / "g")[-1]
+    io.write_json({**io.read_json(edited), "error": "edited"}, edited)
+    store_dir = tmp_path / "mlruns"
+    rc, out, _ = _export(capsys, root, store_dir)
+    said = _lines(out)
+    assert rc == runs.EXIT_DAMAGED and said["f"] == "logged", out
+    assert said["g"].startswith("skipped") and "seal differs" in said["g"]
+    r = _runs(store_dir).loc["f"]
+    assert r["status"] == "FAILED" and r["tags.status"] == "failed"
+    assert r["tags.error"] == "ValueError: boom f"
+    client = mlflow.MlflowClient(tracking_uri=store_dir.as_uri())
+    got = Path(client.download_artifacts(r["run_id"], "run.json", str(tmp_path / "dl")))
+    assert got.read_bytes() == store.attempts(root / "f")[-1].read_bytes()
+    rc, out, _ = _export(capsys, root, store_dir)
+    assert _lines(out)["f"] == "already there"
+
+
+def test_a_store_failing_half_way_leaves_no_half_run(three_runs, tmp_path, capsys, monkeypatch):
+    """The store fails while the second run's artifacts are logged: one line, exit 2, that
+    MLflow run deleted (the first is complete); the next export logs the rest."""
+    root, _ = three_runs
+    store_dir = tmp_path / "mlruns"
+    real = mlflow.MlflowClient.log_artifact
+    calls = []
+
+    def failing(self, run_id, local_path, artifact_path=None):
+        calls.append(run_id)
+        if len(set(calls)) == 2:
+            raise OSError(28, "No space left on device")
+        return real(self, run_id, local_path, artifact_path)
+
+    with monkeypatch.context() as m:
+        m.setattr(mlflow.MlflowClient, "log_artifact", failing)
+        rc, out, err = _export(capsys, root, store_dir)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == runs.EXIT_NOT_FOUND and len(lines) == 1 and "No space left" in lines[0], err
+    assert len(out.splitlines()) == 1 and out.startswith("logged"), out  # no summary line
+    assert len(_runs(store_dir)) == 1  # the half-logged one deleted
+    rc, out, _ = _export(capsys, root, store_dir)
+    assert rc == 0 and "2 logged, 1 already there" in out.splitlines()[-1]
+    assert len(_runs(store_dir)) == 3

@@ -376,7 +376,8 @@ def export(df, target: str, experiment: str = DEFAULT_EXPERIMENT, out=None) -> S
     ------
     ExportError
         The package is missing, the store cannot be used, the experiment is deleted: before
-        anything is written.
+        anything is written. Or the store failed while a run was logged: that MLflow run is
+        deleted (the runs logged before it are complete; a rerun logs the rest).
     """
     out = out or sys.stdout
     uri = tracking_uri(target)
@@ -421,6 +422,11 @@ def export(df, target: str, experiment: str = DEFAULT_EXPERIMENT, out=None) -> S
                 summary.skipped.append((name, str(exc)))
                 print(f"skipped        {name}: does not verify: {exc}", file=out)
                 continue
+            except Exception as exc:  # noqa: BLE001 - the store failed: stop, say where
+                text = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else repr(exc)
+                raise ExportError(f"{name}: logging to {uri} failed ({text}); that MLflow run "
+                                  f"was deleted, the {len(summary.logged)} logged before it "
+                                  "are complete: run the export again") from None
             done.add(key)
             summary.logged.append(name)
             print(f"logged         {name} (mlflow run {run_id})", file=out)
