@@ -20,6 +20,7 @@ help:
 	@echo "make ablate     - the standard ablation set as Hydra multiruns into results/paper/ablate"
 	@echo "make robustness - the full robustness design into results/paper/robustness_full"
 	@echo "make tradeoff   - STPPC's auxiliary-system rates b_l x b_u, the full grid -> results/paper/tradeoff_full"
+	@echo "make frontier   - where each design works against the limit margin, the full study -> results/paper/frontier_full"
 	@echo "make figures    - redraw the figures from the tables (never simulates)"
 	@echo "make report     - rebuild the HTML report from the tables and figures"
 	@echo "make notebook   - the report notebook as reports/build/report_notebook.ipynb, to open in Jupyter"
