@@ -134,7 +134,7 @@ def claim1(m: View, ctl: dict, th: Thresholds) -> Outcome:
     done = m("completed") == 1
     ok = bool(done and np.all(enter <= t_a) and np.all(viol == 0))
     # how much "inside" says: the widest the bounds became after T_a, against F_0
-    wide = _worst(m.agents("max_bound_halfwidth_after_T_a"))
+    wide = m.worst("max_bound_halfwidth_after_T_a")
     width = (f"; bounds widened to {wide:.3g} after T_a ({wide / float(ctl['F_0']):.3g} x F_0)"
              if math.isfinite(wide) else "")
     return Outcome(ok, _worst(enter), f"t_enter_bounds [s] per follower: {_per_agent(enter)}; "

@@ -320,6 +320,12 @@ class View:
     def agents(self, metric: str) -> np.ndarray:
         return np.array([self(metric, a) for a in range(1, self.n_agents + 1)])
 
+    def worst(self, metric: str) -> float:
+        """The largest value of a per-follower metric over the followers, NaN followers
+        ignored; NaN when no follower has a value."""
+        v = self.agents(metric)
+        return float(np.nanmax(v)) if np.any(np.isfinite(v)) else math.nan
+
     def status(self) -> str:
         """The run's status name (ok, singular, diverged)."""
         code = self("status_code")

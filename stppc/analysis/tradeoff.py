@@ -198,9 +198,7 @@ def _outcome(result, cfg: dict, run: str) -> dict:
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run: its values overflow
         view = metrics.View(metrics.compute(result, cfg, run=run), run)
     out = design_outcome(view, cfg["controller"])
-    hw = view.agents("max_bound_halfwidth_after_T_a")
-    out["halfwidth"] = float(np.nanmax(hw)) if hw.size and np.any(np.isfinite(hw)) \
-        else math.nan
+    out["halfwidth"] = view.worst("max_bound_halfwidth_after_T_a")
     out["rms_zeta"] = math.nan
     if out["completes"]:
         after = result.t >= float(cfg["controller"]["T_b"])

@@ -78,14 +78,15 @@ def smooth_step_derivative(t, height, t_step, tau, k):
     if k == 0:
         return 0.5 * height * (1.0 + s)
     c = np.zeros(MAX_ORDER + 2)  # coefficients of P_k in powers of s (degree k + 1)
+    nxt = np.zeros(MAX_ORDER + 2)  # both allocated once: this runs in the kernel's RHS
     c[1] = 1.0
     for deg in range(1, k + 1):
-        nxt = np.zeros(MAX_ORDER + 2)
+        nxt[:] = 0.0
         for m in range(1, deg + 1):  # P'(s) (1 - s^2), term by term
             d = m * c[m]
             nxt[m - 1] += d
             nxt[m + 1] -= d
-        c = nxt
+        c, nxt = nxt, c
     val = 0.0
     for m in range(k + 1, -1, -1):  # Horner
         val = val * s + c[m]

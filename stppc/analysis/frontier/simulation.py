@@ -72,13 +72,10 @@ def point_rows(fp: FrontierPoint, runs: dict, params, grid: int) -> list[dict]:
     rows = []
     for label, (res, cfg) in runs.items():
         view = metrics.View(metrics.compute(res, cfg, run=label), label)
-        half = view.agents("max_bound_halfwidth_after_T_a")
         rows.append({**common, "controller": label, "status": res.status,
                      "event_time": math.nan if res.event_time is None else res.event_time,
                      **design_outcome(view, cfg["controller"]),
-                     "max_bound_halfwidth_after_T_a": (float(np.nanmax(half))
-                                                       if np.any(np.isfinite(half))
-                                                       else math.nan)})
+                     "max_bound_halfwidth_after_T_a": view.worst("max_bound_halfwidth_after_T_a")})
     return rows
 
 
