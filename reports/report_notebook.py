@@ -138,10 +138,19 @@ def damaged_box(why):
             f'color:#c00;font-weight:bold">does not verify: {html.escape(why)}</div>')
 
 
-def unavailable(run_dir, what):
-    """The box of a section without its input: red when the run does not verify."""
+def unavailable(run_dir, what, stage=None):
+    """The box of a section without its input: red when the run does not verify or when
+    ``stage`` ran and still left no input (something that was asked failed); a neutral note
+    when ``stage`` has not run for this result set (``make reproduce --only`` left it out, or
+    one stage was run alone): nothing failed, the section is only not part of this report."""
     d = Path(run_dir)
-    return damaged_box(BROKEN[d]) if d in BROKEN else missing_box(what)
+    if d in BROKEN:
+        return damaged_box(BROKEN[d])
+    if stage is not None and STAGE_ROWS.get(stage, {}).get("status") == "not run":
+        return note_box(f"Not part of this report: the <b>{html.escape(stage)}</b> stage has not "
+                        f"run for this result set ({html.escape(what)}); <code>make "
+                        "reproduce</code> runs it.")
+    return missing_box(what)
 
 
 sim_rec = run_record(R / "simulate")
@@ -292,7 +301,7 @@ display(Markdown("\n".join(lines)))
 VERDICT_STYLE = {"reproduced": "background:#d8f3e6", "not reproduced": "background:#fadbd8",
                  "reproduced under assumption": "background:#fdebd0"}
 if claims is None:
-    display(HTML(unavailable(R / "compare", "compare/claims.parquet (claims stage not run)")))
+    display(HTML(unavailable(R / "compare", "compare/claims.parquet", "compare")))
 else:
     display(HTML(diff_box("compare", "Every claim below")))
     head = ["claim", "statement", "verdict", "measured", "threshold", "evidence",
@@ -425,7 +434,8 @@ extras = [p for p in sorted(FIG.glob("extra_*.png"))
 if not FIG_OK:
     display(HTML(damaged_box(BROKEN[FIG])))
 elif not extras:
-    display(HTML(missing_box("no extra figures (claims/ablation tables absent)")))
+    display(HTML(unavailable(FIG, "no additional figures: they are drawn from the compare "
+                             "and ablate tables", "compare")))
 for p in extras:
     stage = "ablate" if p.stem.startswith("extra_ablation") else "compare"
     display(HTML(f'<figure class="extra-figure">{img_tag(p, p.stem, "70%")}'
@@ -447,7 +457,7 @@ def details(summary_text, table_html):
 
 
 if metrics is None:
-    display(HTML(unavailable(R / "compare", "compare/metrics.parquet (compare stage not run)")))
+    display(HTML(unavailable(R / "compare", "compare/metrics.parquet", "compare")))
 else:
     from stppc.analysis.metrics import worst_over_agents
 
@@ -460,8 +470,10 @@ else:
         cols[name] = w["value"]
         cols[f"{name}: worst follower"] = w["worst_agent"].map(lambda a: a or "")
     tab = pd.DataFrame(cols)
+    tab["meaning"] = [describe(m) for m, _ in tab.index]  # no metric name without its words
     display(Markdown("Per-follower metrics are shown for the worst follower "
-                     "(`stppc.analysis.metrics.worst_over_agents`; 0 = a run-level metric)."))
+                     "(`stppc.analysis.metrics.worst_over_agents`; 0 = a run-level metric); "
+                     "the last column says what each metric is."))
     display(HTML(tab.map(fmt).to_html(classes="comparison", table_id="comparison")))
     runs = pd.DataFrame.from_dict((cmp_rec or {}).get("runs", {}), orient="index")
     if not runs.empty:
@@ -487,8 +499,7 @@ HEADLINE = ("completed", "singularity_time", "t_enter_bounds", "max_abs_zeta_aft
             "rms_tracking_error_after_T_b", "sat_fraction", "obs_nrmse_2", "peak_abs_U_1",
             "growth_ratio_aux", "control_energy")
 if ablation is None:
-    display(HTML(unavailable(R / "ablate", "ablate/ablation_summary.parquet (ablate stage not "
-                             "run)")))
+    display(HTML(unavailable(R / "ablate", "ablate/ablation_summary.parquet", "ablate")))
 else:
     display(HTML(diff_box("ablate", "Every ablation job")))
     jobs = ablation.drop_duplicates("job").set_index("job")[["status", "event_time",
@@ -561,8 +572,7 @@ else:
 
 # %%
 if rob is None:
-    display(HTML(unavailable(RB, f"{RB}/robustness.parquet: the robustness stage has not run "
-                             f"for this result set ({R})")))
+    display(HTML(unavailable(RB, f"{RB.name}/robustness.parquet", "robustness")))
 else:
     display(HTML(diff_box("robustness", "Every table of this section")))
     rec = run_record(RB) or {}
@@ -831,10 +841,12 @@ def robustness_text():
 
 
 def designs_figure(name, caption, stage):
+    """A figure of the stage ``stage``'s tables with its caption: a neutral note in its place
+    when that stage has not run for this set, red when it ran and the figure was not drawn."""
     png = FIG / f"{name}.png"
     body = damaged_box(BROKEN[FIG]) if not FIG_OK else (
-        img_tag(png, name, "80%") if png.is_file() else missing_box(
-        f"{name}.png ({fig_rec.get('missing', {}).get(name, 'not drawn')})"))
+        img_tag(png, name, "80%") if png.is_file() else unavailable(
+        FIG, f"{name}.png ({fig_rec.get('missing', {}).get(name, 'not drawn')})", stage))
     return (f'<figure id="{name}" class="designs-figure">{body}<figcaption>'
             f"{html.escape(caption)}{diff_box(stage, 'This figure')}</figcaption></figure>")
 
@@ -843,17 +855,17 @@ for run in (R / "compare", RB):
     if run in BROKEN:
         display(HTML(damaged_box(BROKEN[run])))
 if designs is None and rdesigns is None:
-    display(HTML(missing_box("compare/designs.parquet and robustness/robustness_designs.parquet "
-                             "(compare and robustness stages not run, or run without designs)")))
+    display(HTML(unavailable(R / "compare", "compare/designs.parquet (or the compare stage ran "
+                             "with designs=false)", "compare")
+                 + unavailable(RB, f"{RB.name}/robustness_designs.parquet", "robustness")))
 else:
     display(HTML(diff_box("compare", "The paper-scenario columns")
                  + diff_box("robustness", "The robustness columns")))
     if designs is None:
-        display(HTML(missing_box("compare/designs.parquet (compare stage not run, or with "
-                                 "designs=false)")))
+        display(HTML(unavailable(R / "compare", "compare/designs.parquet (or the compare stage "
+                                 "ran with designs=false)", "compare")))
     if rdesigns is None:
-        display(HTML(missing_box(f"{RB.name}/robustness_designs.parquet (robustness stage "
-                                 "not run)")))
+        display(HTML(unavailable(RB, f"{RB.name}/robustness_designs.parquet", "robustness")))
     display(HTML(leaderboard_html()))
     lines = []
     if designs is not None:
@@ -917,10 +929,8 @@ def demand_text():
             "follower, unsaturated v(0) over the limit on its side): " + start + ".")
 
 
-if R / "compare" in BROKEN:
-    display(HTML(damaged_box(BROKEN[R / "compare"])))
-elif dsum is None or dspans is None:
-    display(HTML(missing_box("compare/demand_summary.parquet (compare stage not run)")))
+if R / "compare" in BROKEN or dsum is None or dspans is None:
+    display(HTML(unavailable(R / "compare", "compare/demand_summary.parquet", "compare")))
 else:
     display(Markdown(demand_text()))
 display(HTML(designs_figure(
@@ -1059,11 +1069,8 @@ def frontier_text():
     return " ".join(out)
 
 
-if FR in BROKEN:
-    display(HTML(damaged_box(BROKEN[FR])))
-elif fmargins is None:
-    display(HTML(missing_box(f"{FR.name}/frontier_margins.parquet (run make reproduce or "
-                             "make frontier)")))
+if FR in BROKEN or fmargins is None:
+    display(HTML(unavailable(FR, f"{FR.name}/frontier_margins.parquet", "frontier")))
 else:
     frec = run_record(FR) or {}
     display(HTML(diff_box("frontier", "Every table of this section")))
@@ -1171,11 +1178,8 @@ def tradeoff_text():
     return " ".join(out)
 
 
-if TB in BROKEN:
-    display(HTML(damaged_box(BROKEN[TB])))
-elif tsum is None or truns is None:
-    display(HTML(missing_box(f"{TB.name}/tradeoff.parquet (run make reproduce or make "
-                             "tradeoff)")))
+if TB in BROKEN or tsum is None or truns is None:
+    display(HTML(unavailable(TB, f"{TB.name}/tradeoff.parquet", "tradeoff")))
 else:
     display(HTML(diff_box("tradeoff", "This section")))
     cols = ["b_l", "b_u", "paper", "pareto", "completion", "completion_ci_low",

@@ -144,3 +144,30 @@ def pytest_sessionstart(session):
         done = precompile_kernels(Path(tmp))
     if done:
         print(f"\ncompiled {', '.join(done)} in {time.monotonic() - t0:.0f} s")
+
+
+# --------------------------------------------------------------------------- where the CPU goes
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """With ``STPPC_TEST_CPU=<file>``: append one line per test to the file, the CPU seconds
+    it took in this process and in the children it waited for (forked stages, notebook
+    kernels, sweep workers) and its wall time, to see what a faster suite must change
+    (``--durations`` gives wall time only, which on two shared cores hides the children)."""
+    path = os.environ.get("STPPC_TEST_CPU")
+    if not path:
+        yield
+        return
+    import resource
+    import time
+
+    def cpu():
+        s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+            resource.RUSAGE_CHILDREN)
+        return s.ru_utime + s.ru_stime, c.ru_utime + c.ru_stime
+
+    (s0, c0), t0 = cpu(), time.perf_counter()
+    yield
+    (s1, c1), t1 = cpu(), time.perf_counter()
+    with open(path, "a") as fh:
+        fh.write(f"{item.nodeid}\t{s1 - s0:.3f}\t{c1 - c0:.3f}\t{t1 - t0:.3f}\n")

@@ -63,7 +63,7 @@ pytestmark = [pytest.mark.cli]
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-LINKED = (".venv", "Makefile", "pyproject.toml", "pipelines", "conf",
+LINKED = (".venv", "Makefile", "pyproject.toml", "pipelines", "conf", "tools",
           "reports/report_notebook.py", "reports/reconstruction.md")
 #: The flow on results/paper: stages and figure settings that do not change a set's results.
 FLOW = "--only simulate,compare,figures,report figures:formats=[png] figures:dpi=150"
@@ -540,6 +540,26 @@ def check_notebook(sb, cmd, p):
     assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
 
 
+def check_report_screenshot(sb, cmd, p):
+    """``tools/report_screenshot.py``: headless Chromium renders the report the walk built
+    (every stage it ran verifies, the stages it left out are grey notes): no red box, the page
+    cut into PNG tiles; on a machine without a browser, one line and exit 2."""
+    from PIL import Image
+
+    if shutil.which("chromium") is None and not os.environ.get("CHROMIUM"):
+        assert p.returncode == 2 and "no headless browser found" in p.stderr, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+        return
+    ok(p)
+    assert re.search(r"\b[1-9]\d* figures, 0 red boxes", p.stdout), p.stdout
+    assert "not part of this report" in p.stdout.lower(), p.stdout  # the stages left out
+    shots = sorted((sb / "reports/build/report-screenshots").glob("report-*.png"))
+    assert len(shots) >= 5, p.stdout
+    assert all(Image.open(f).size[0] == 1280 for f in shots)
+    first = Image.open(shots[0]).convert("L")
+    assert first.getextrema()[0] < 100  # text was drawn, not a blank page
+
+
 @dataclass
 class Check:
     pattern: str                       # re.fullmatch on the command
@@ -557,6 +577,7 @@ CHECKS = [
     # them (every other make command is checked through make -n and forked children)
     Check(r"make reproduce", check_reproduce_paper, lambda s: with_args(s, FLOW), real=True),
     Check(r"make test", check_make_test, lambda s: "make -n test", real=True),
+    Check(r"\.venv/bin/python tools/report_screenshot\.py", check_report_screenshot, real=True),
     Check(r'make reproduce ARGS="compare:baseline.T_p=2.5"', check_one_stage_override,
           lambda s: with_args(s, FLOW)),
     Check(r"make reproduce FORCE=1", check_force, lambda s: with_args(s, FAST_FLOW)),

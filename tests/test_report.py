@@ -15,6 +15,7 @@ from stppc.analysis import bench
 from stppc.stages.report import report_stage
 from stppc.store import commit as store
 from stppc.store import io
+from stppc.viz import glossary
 from tests.stage_configs import commit_run, compose_stage
 
 
@@ -107,6 +108,23 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     sim = io.read_json(res / "simulate/run.json")
     assert sim["config_hash"][:16] in page  # provenance
     assert f"{base['singularity_time']:.3f}" in page  # the baseline's singularity time
+    # nothing asked for failed: the stages left out (ablate, robustness, tradeoff, frontier)
+    # are grey notes, not red boxes
+    assert not re.search(r'class="(missing|damaged|unverified)"', page)
+    assert len(re.findall(r'class="note"[^>]*>Not part of this report', page)) >= 4
+    comparison = page[page.index('id="comparison"'):]
+    comparison = comparison[: comparison.index("</table>")]
+    assert "<th>meaning</th>" in comparison  # every metric name beside what it is
+    shown = re.findall(r'<th rowspan="\d+" valign="top">(\w+)</th>|<th>(\w+)</th>\s*<th>',
+                       comparison)
+    shown = {a or b for a, b in shown} & set(
+        io.read_parquet(res / "compare/metrics.parquet")["metric"])
+    assert len(shown) >= 30, sorted(shown)
+    for m in shown:
+        words = glossary.describe(m)
+        assert words != m, f"metric {m} has no entry in the glossary"
+        assert words.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;") \
+            in comparison, m
     targets = page[page.index('class="dataframe bench-targets"'):]
     targets = re.sub(r"<[^>]+>", " ", targets[: targets.index("</table>")])
     assert re.search(r"paper run &lt;= 40 ms\s+0.0123\s+value &lt;= 0.04\s+met", targets)
