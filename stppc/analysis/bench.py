@@ -10,6 +10,11 @@ reference measured in the same process:
   channels) and the ``parallel=True`` kernel on a batch of one.
 * ``batch``: runs per minute of batches of 1, 16, 256, 4096 paper runs (parameters varied,
   output decimated) on one and on two numba threads, against the single serial run.
+* ``peer_jax``: the same closed loop written for JAX (:mod:`stppc.analysis.peers.jax_loop`:
+  jit, ``lax.scan`` RK4 over a leading batch axis, float64, CPU), first checked against the
+  engine (y within 1e-12 relative on 2 s), then its runs per minute at B = 1, 256, 4096 against
+  the engine's 2-thread batch rows of the same run; one ``skipped`` row saying why when JAX is
+  not installed (the extra ``peers``).
 * ``scale_N``: cost per agent-step (CPU time of a serial run, one step = four right-hand-side
   evaluations) for N = 3 ... 30,000 on ``ring_with_chords``, against N = 30.
 * ``scale_n``: the same for chains of order n = 2 ... 8, against n = 2.
@@ -104,6 +109,10 @@ TARGETS = [
      ">=", 100.0),
     ("stretch target: batch of 4096 >= 10,000 runs/min (2 cores)", "batch", "throughput",
      {"B": 4096, "threads": 2}, "value", ">=", 10000.0),
+    ("peer target: batch of 256 >= 3x the JAX peer's runs/min", "peer_jax", "throughput",
+     {"B": 256}, "ratio", ">=", 3.0),
+    ("peer target: batch of 4096 >= 3x the JAX peer's runs/min", "peer_jax", "throughput",
+     {"B": 4096}, "ratio", ">=", 3.0),
     ("scaling target: cost per agent-step at the largest N <= 1.5x N=30", "scale_N",
      "cost_per_agent_step", {"N": "max"}, "ratio", "<=", 1.5),
     ("scaling target: cost per agent-step at most linear in n", "scale_n",
@@ -373,6 +382,87 @@ def bench_batch(ctx: dict, sizes: Sizes) -> list:
                 del res
     finally:
         numba.set_num_threads(n_default)
+    return rows
+
+
+#: Batch sizes of the JAX peer, where the bench's batch sizes include them.
+PEER_BATCHES = (1, 256, 4096)
+#: Horizon of the peer's check against the engine (s) and the largest relative difference
+#: of y accepted there.
+PEER_CHECK_T = 2.0
+PEER_CHECK_RTOL = 1e-12
+
+
+def _member_draws(batch: int, seed: int = 0):
+    """c_1 and u_max per member, drawn as :func:`batch_problem` draws them."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(48.0, 56.0, batch), rng.uniform(20.0, 30.0, batch)
+
+
+def bench_peer_jax(cfg: dict, rows_so_far: list, sizes: Sizes, progress=print) -> list:
+    """The JAX peer (:mod:`stppc.analysis.peers.jax_loop`): first checked against the engine
+    on :data:`PEER_CHECK_T` s (y of every member and follower, relative to the largest |y|),
+    then timed at the batch sizes of :data:`PEER_BATCHES` that the bench runs, compiled
+    ahead (``jit(...).lower(...).compile()``, so the time is the run alone), each against the
+    engine's 2-thread throughput at the same B from ``rows_so_far`` (ratio: the engine's
+    runs/min over the peer's). Without JAX, or for a config the peer does not implement, one
+    row says why and nothing is timed."""
+    from .peers import jax_loop
+
+    why = jax_loop.available() or "; ".join(jax_loop.unsupported(cfg))
+    if why:
+        progress(f"[bench] peer_jax: skipped: {why}")
+        return [_row("peer_jax", "skipped", 1.0, "bool", why)]
+    # the check: a small batch of the bench's draws, against the engine on the same problem
+    c = copy.deepcopy(cfg)
+    c["solver"].update(t_end=min(PEER_CHECK_T, sizes.paper_t_end), dt=1e-3, sample_dt=0.01)
+    p = build_problem(c)
+    bp = batch_problem(p, 4, 0.01)
+    eng = run_rk4(bp, parallel=False)
+    c1, umax = _member_draws(4)
+    pp = jax_loop.paper_batch(c, c1, umax)
+    run = jax_loop.make_runner(pp, p.t_end, p.dt, 0.01)
+    ys, _, status, _ = run(jax_loop.initial_state(pp, 4))
+    ys = np.asarray(ys)
+    ye = np.stack([r.channel("y") for r in eng], axis=1)
+    rel = float(np.abs(ys - ye).max() / np.abs(ye).max())
+    same_status = all(int(s) == (0 if r.status == "ok" else 1) for s, r in zip(status, eng))
+    rows = [_row("peer_jax", "max_rel_diff_y_vs_engine", rel, "", f"B=4, {p.t_end:g} s, "
+                 f"every 0.01 s; accepted <= {PEER_CHECK_RTOL:g}", "engine (run_rk4)",
+                 PEER_CHECK_RTOL, rel / PEER_CHECK_RTOL, B=4, N=p.n_agents, n=p.order),
+            _row("peer_jax", "same_status_as_engine", float(same_status), "bool", "B=4")]
+    if not (rel <= PEER_CHECK_RTOL and same_status):
+        progress(f"[bench] peer_jax: differs from the engine (relative {rel:.3g}); not timed")
+        return rows
+    import jax
+
+    engine_rate = {r["B"]: r["value"] for r in rows_so_far
+                   if r["case"] == "batch" and r["parameter"] == "throughput"
+                   and r["threads"] == max(sizes.threads)}
+    n_steps = round(sizes.paper_t_end / 1e-3)
+    for B in [b for b in PEER_BATCHES if b in sizes.batches]:
+        c1, umax = _member_draws(B)
+        pp = jax_loop.paper_batch(cfg, c1, umax)
+        X0 = jax_loop.initial_state(pp, B)
+        run = jax_loop.make_runner(pp, sizes.paper_t_end, 1e-3, sizes.batch_sample_dt)
+        t0 = time.perf_counter()
+        compiled = run.lower(X0).compile()
+        t_compile = time.perf_counter() - t0
+        walls = []
+        for _ in range(3 if B == 1 else 1):
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(X0))
+            walls.append(time.perf_counter() - t0)
+        wall = float(np.median(walls))
+        rate = 60.0 * B / wall
+        setting = (f"B={B}, RK4 dt=1e-3 {n_steps} steps, output every {sizes.batch_sample_dt} s"
+                   f"; XLA CPU with its own threads; compile {t_compile:.1f} s not counted")
+        ref = engine_rate.get(float(B), math.nan)
+        rows += [_row("peer_jax", "throughput", rate, "runs/min", setting,
+                      f"engine, {max(sizes.threads)} threads", ref, ref / rate, B=B),
+                 _row("peer_jax", "compile_time", t_compile, "s", f"B={B}", B=B)]
+        if B == 1:
+            rows.append(_row("peer_jax", "time_per_run", wall, "s", setting, B=1))
     return rows
 
 
@@ -685,8 +775,8 @@ def run_benchmarks(cfg: dict, sizes: Sizes | None = None, progress=print) -> pd.
     rows = []
     t0 = time.perf_counter()
     mmap_ok = _large_allocations_via_mmap()
-    steps = [("paper_run", None), ("batch", None), ("scale_N", None), ("scale_n", None),
-             ("limit", None)]
+    steps = [("paper_run", None), ("batch", None), ("peer_jax", None), ("scale_N", None),
+             ("scale_n", None), ("limit", None)]
     ctx = {}
     for name, _ in steps:
         ts = time.perf_counter()
@@ -694,6 +784,8 @@ def run_benchmarks(cfg: dict, sizes: Sizes | None = None, progress=print) -> pd.
             r, ctx = bench_paper_run(cfg, sizes)
         elif name == "batch":
             r = bench_batch(ctx, sizes)
+        elif name == "peer_jax":
+            r = bench_peer_jax(cfg, rows, sizes, progress)
         elif name == "scale_N":
             r = bench_scale_N(cfg, sizes)
         elif name == "scale_n":

@@ -1,0 +1,248 @@
+"""The paper's STPPC closed loop in JAX, as a JAX user would write it: the right-hand side in
+``jax.numpy`` over a leading batch axis, classical RK4 in ``lax.scan`` (an outer scan over
+the output samples, an inner ``fori_loop`` over the steps between them), ``jax.jit``,
+float64 on the CPU.
+
+It is the benchmark's peer (:mod:`stppc.analysis.peers`), not a model: the equations are
+those the engine integrates (eqs. 1-9, 18-22, 40, 56, 71, 41/57/72 and the saturation of
+eq. 2, under the default readings of ``reports/reconstruction.md``), written again the way a
+vectorising framework wants them, with the barrier's partial derivatives (printed after
+eq. 27) in closed form. Only the paper's plant (the pendulum of Section 4), the sinusoidal
+leader, sine disturbances and STPPC's default readings are written; any other config is
+refused by :func:`unsupported` (the auxiliary system may be switched off, ``aux=false``). A member whose barrier margin reaches zero at any RK4 stage
+stops there, as the engine's do: its state is frozen and its status and time recorded.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["available", "initial_state", "make_runner", "paper_batch", "unsupported"]
+
+#: The readings the peer implements (the defaults); anything else is refused.
+READINGS = {"name": "stppc", "F_form": "paper", "aux_top": "algebraic", "observer_base": "state",
+            "theta_placement": "divided", "adaptive_form": "sigma_outside", "observer": True,
+            "shift": True}
+
+
+def available() -> str | None:
+    """None when JAX can be imported, else why not (the bench prints it and skips the peer)."""
+    try:
+        import jax  # noqa: F401  (only whether it imports)
+    except ImportError as exc:
+        return f"JAX not installed ({exc.name}); pip install -e '.[peers]'"
+    return None
+
+
+def unsupported(cfg: dict) -> list[str]:
+    """The config values the peer does not implement (empty: it runs ``cfg``)."""
+    ctl = cfg["controller"]
+    bad = [f"controller.{k}={ctl[k]!r}" for k, v in READINGS.items() if ctl.get(k) != v]
+    if cfg["plant"]["kind"] != "pendulum":
+        bad.append(f"plant.kind={cfg['plant']['kind']!r}")
+    if cfg["leader"]["kind"] != "sine":
+        bad.append(f"leader.kind={cfg['leader']['kind']!r}")
+    for comp in cfg["disturbance"]["components"]:
+        if comp.get("kind", "sine") != "sine" or comp.get("t_on", 0.0) != 0.0 or \
+                math.isfinite(comp.get("t_off", math.inf)):
+            bad.append(f"disturbance component {comp}")
+    return bad
+
+
+def _x64():
+    """jax.numpy with float64 switched on (JAX computes in float32 unless told)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    return jnp
+
+
+def _per_level(ctl, key, N):
+    v = np.asarray(ctl[key], dtype=float)
+    return np.tile(v, (N, 1)) if v.ndim == 1 else v
+
+
+def paper_batch(cfg: dict, c1, u_max) -> dict:
+    """The parameters of a batch: ``cfg``'s for every member, with c_1 (the level-1 gain of
+    every follower) and u_max given per member (arrays of the batch size), as the bench's
+    batch draws them."""
+    plant, ctl, topo = cfg["plant"], cfg["controller"], cfg["topology"]
+    N, n = topo["n_agents"], plant["order"]
+    A = np.zeros((N, N))
+    for rcv, snd, wt in topo["edges"]:
+        A[rcv - 1, snd - 1] += wt
+    pins = np.asarray(topo["pins"], dtype=float)
+    c1, u_max = np.asarray(c1, dtype=float), np.asarray(u_max, dtype=float)
+    c = np.broadcast_to(_per_level(ctl, "c", N), (len(c1), N, n)).copy()
+    c[:, :, 0] = c1[:, None]
+    dist = np.zeros((n, 3))  # per level j: amplitude, omega, phase of one sine (all agents)
+    for comp in cfg["disturbance"]["components"]:
+        if comp.get("agent", "all") != "all":
+            raise ValueError(f"the peer writes disturbances on every agent, not {comp}")
+        j = comp.get("j", 1) - 1
+        if dist[j, 0] != 0.0:
+            raise ValueError("the peer writes one sine per level")
+        dist[j] = comp.get("amplitude", 0.0), comp.get("omega", 0.0), comp.get("phase", 0.0)
+    x0 = np.asarray(cfg["scenario"]["initial_states"], dtype=float)
+    return {
+        "N": N, "n": n, "A": A, "pins": pins, "delta": A.sum(axis=1) + pins, "c": c,
+        **{k: _per_level(ctl, k, N) for k in ("gamma", "sigma", "r", "k_d", "b_l", "b_u",
+                                               "theta0")},
+        "tau_beta": ctl["tau"] * ctl["beta"], "F_0": ctl["F_0"], "F_inf": ctl["F_inf"],
+        "T_a": ctl["T_a"], "T_b": ctl["T_b"], "u_min": float(cfg["saturation"]["u_min"]),
+        "u_max": np.broadcast_to(u_max[:, None], (len(u_max), N)).copy(),
+        "leader": tuple(float(cfg["leader"][k]) for k in ("amplitude", "omega", "phase",
+                                                          "offset")),
+        "mgl_J": plant["mass"] * plant["gravity"] * plant["length"] / plant["inertia"],
+        "tf_J": plant["friction"] / plant["inertia"], "g_u": 1.0 / plant["inertia"],
+        "dist": dist, "x0": x0, "aux": bool(ctl["aux"]),
+    }
+
+
+def _terms(t, X, p):
+    """Everything the right-hand side needs at (t, X), X of shape (B, N, 6n+1)."""
+    import jax.numpy as jnp
+
+    n = p["n"]
+    x, w = X[..., :n], X[..., n:2 * n - 1]
+    f, th = X[..., 2 * n - 1:3 * n - 1], X[..., 3 * n - 1:4 * n - 1]
+    L, U = X[..., 4 * n - 1:5 * n - 1], X[..., 5 * n - 1:6 * n - 1]
+    amp, om, ph, off = p["leader"]
+    y0 = amp * jnp.sin(om * t + ph) + off
+    y = x[..., 0]
+    zeta = p["A"].sum(axis=1) * y - y @ p["A"].T + p["pins"] * (y - y0)  # eq. (3)
+    arg = math.pi * t / (2.0 * p["T_a"])
+    early = t < p["T_a"]
+    T = jnp.where(early, jnp.sin(arg) ** 2, 1.0)  # eq. (4)
+    Td = jnp.where(early, 2.0 * jnp.sin(arg) * jnp.cos(arg) * math.pi / (2.0 * p["T_a"]), 0.0)
+    tb = p["T_b"]
+    before = t < tb
+    ts = jnp.where(before, t, 0.0)  # keeps exp's argument finite after T_b
+    e = jnp.exp(1.0 - tb / (tb - ts))
+    de = e * (-tb / (tb - ts) ** 2)
+    g = p["F_0"] - ts / tb
+    F = jnp.where(before, g * e + p["F_inf"], p["F_inf"])  # eq. (5)
+    Fd = jnp.where(before, -e / tb + g * de, 0.0)
+    Pl, Pu = F + L[..., 0], F + U[..., 0]  # eq. (8)
+    eta = T * zeta
+    a, b = Pl + eta, Pu - eta
+    s = Pl * Pu * zeta / (a * b)  # eq. (7)
+    ab2 = (a * b) ** 2
+    psi = Pl * Pu * (a * b - eta * (b - a)) / ab2
+    psi_l = Pu * T * zeta ** 2 / (a ** 2 * b)
+    psi_u = -Pl * T * zeta ** 2 / (a * b ** 2)
+    psi_t = -Pl * Pu * zeta ** 2 * (b - a) / ab2
+    Q = jnp.concatenate([s[..., None], x[..., 1:] - w + L[..., 1:] - U[..., 1:]], axis=-1)
+    z = Q.at[..., 0].set(x[..., 0])  # state base of the step-1 observer
+    dhat = p["k_d"] * z - f  # eq. (18)
+    c, r, th_ = p["c"], p["r"], th
+    pdl = psi * p["delta"]
+    alpha = [(-Q[..., 0] * th_[..., 0] / (2 * r[:, 0] ** 2 * pdl) - dhat[..., 0]
+              - c[..., 0] * Q[..., 0] - psi_l / pdl * (Fd - p["b_l"][:, 0] * L[..., 0])
+              - psi_u / pdl * (Fd - p["b_u"][:, 0] * U[..., 0]) - psi_t / pdl * Td
+              - 1.5 * Q[..., 0])]  # eq. (40)
+    for j in range(1, n):  # eqs. (56), (71)
+        alpha.append(-Q[..., j] * th_[..., j] / (2 * r[:, j] ** 2) - dhat[..., j]
+                     - c[..., j] * Q[..., j] - (0.5 if j == n - 1 else 1.5) * Q[..., j])
+    return {"x": x, "w": w, "f": f, "th": th, "L": L, "U": U, "Q": Q, "z": z, "dhat": dhat,
+            "alpha": jnp.stack(alpha, axis=-1), "margin": jnp.minimum(a, b), "y": y}
+
+
+def _rhs(t, X, p):
+    """dX/dt of the closed loop and the barrier margin min(P_l + eta, P_u - eta) per follower."""
+    import jax.numpy as jnp
+
+    n = p["n"]
+    q = _terms(t, X, p)
+    x, L, U, Q, alpha, dhat = q["x"], q["L"], q["U"], q["Q"], q["alpha"], q["dhat"]
+    v = alpha[..., n - 1]
+    u = jnp.clip(v, p["u_min"], p["u_max"])  # eq. (2)
+    e = v - u
+    top_l = (1.5 + 0.5 * jnp.sign(e)) * jnp.abs(e)  # eq. (9), algebraic top
+    top_u = (1.5 - 0.5 * jnp.sign(e)) * jnp.abs(e)
+    L_next = jnp.concatenate([L[..., 1:], top_l[..., None]], axis=-1)
+    U_next = jnp.concatenate([U[..., 1:], top_u[..., None]], axis=-1)
+    dL = -p["b_l"] * L + L_next
+    dU = -p["b_u"] * U + U_next
+    if not p["aux"]:  # the auxiliary system off (an ablation): L = U = 0 throughout
+        dL, dU = jnp.zeros_like(dL), jnp.zeros_like(dU)
+    wdot = (alpha[..., :n - 1] - q["w"]) / p["tau_beta"]  # eq. (22)
+    dth = p["gamma"] * Q ** 2 / (2 * p["r"] ** 2) - p["sigma"] * q["th"]  # eqs. (41), (57), (72)
+    h = jnp.zeros_like(x).at[..., 1].set(-p["mgl_J"] * jnp.sin(x[..., 0])
+                                         - p["tf_J"] * x[..., 1])  # the pendulum, eq. (1)
+    dist = p["dist"]
+    d = dist[:, 0] * jnp.sin(dist[:, 1] * t + dist[:, 2])  # (n,), every follower alike
+    dx = jnp.concatenate([x[..., 1:] + h[..., :n - 1] + d[:n - 1],
+                          (p["g_u"] * u + h[..., n - 1] + d[n - 1])[..., None]], axis=-1)
+    drive = jnp.concatenate([x[..., 1:], u[..., None]], axis=-1)
+    wd_full = jnp.concatenate([jnp.zeros_like(wdot[..., :1]), wdot], axis=-1)
+    df = p["k_d"] * (drive + dhat - wd_full + dL - dU)  # eqs. (19)-(20)
+    df = df.at[..., 0].set(p["k_d"][:, 0] * (drive[..., 0] + dhat[..., 0]))  # state base
+    zeros = jnp.zeros_like(u)[..., None]
+    dX = jnp.concatenate([dx, wdot, df, dth, dL, dU, zeros, zeros], axis=-1)
+    return dX, q["margin"]
+
+
+def initial_state(p: dict, batch: int):
+    """x(0) and theta(0) from the parameters, L = U = 0, each observer variable set so that
+    D_hat_j(0) = 0 and each DSC filter started at its input, level by level (as the engine)."""
+    jnp = _x64()
+
+    n, N = p["n"], p["N"]
+    X = np.zeros((batch, N, 6 * n + 1))
+    X[..., :n] = p["x0"]
+    X[..., 3 * n - 1:4 * n - 1] = p["theta0"]
+    X = jnp.asarray(X)
+    for j in range(n):
+        q = _terms(0.0, X, p)
+        X = X.at[..., 2 * n - 1 + j].set(p["k_d"][:, j] * q["z"][..., j])
+        if j < n - 1:
+            q = _terms(0.0, X, p)
+            X = X.at[..., n + j].set(q["alpha"][..., j])
+    return X
+
+
+def make_runner(p: dict, t_end: float, dt: float, sample_dt: float):
+    """A jitted ``run(X0) -> (y samples (S, B, N), X at the end, status (B,), stop time (B,))``
+    for the batch parameters ``p``: RK4 with step ``dt`` to ``t_end``, y sampled every
+    ``sample_dt`` (from t = 0); status 0 ok, 1 singular (a margin reached zero)."""
+    jnp = _x64()
+    import jax
+    from jax import lax
+
+    stride = max(1, round(sample_dt / dt))
+    n_samples = round(t_end / dt) // stride
+    pj = {k: (jnp.asarray(v) if isinstance(v, np.ndarray) else v) for k, v in p.items()}
+
+    def step(k, carry):
+        X, alive, t_stop = carry
+        t = k * dt
+        k1, m1 = _rhs(t, X, pj)
+        k2, m2 = _rhs(t + 0.5 * dt, X + 0.5 * dt * k1, pj)
+        k3, m3 = _rhs(t + 0.5 * dt, X + 0.5 * dt * k2, pj)
+        k4, m4 = _rhs(t + dt, X + dt * k3, pj)
+        ok = (jnp.min(jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4)), axis=-1) > 0)
+        new = X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        ok = ok & jnp.all(jnp.isfinite(new), axis=(-2, -1))
+        stops = alive & ~ok
+        t_stop = jnp.where(stops, t, t_stop)
+        alive = alive & ok
+        return jnp.where(alive[:, None, None], new, X), alive, t_stop
+
+    def sample(carry, s):
+        carry = lax.fori_loop(s * stride, (s + 1) * stride, step, carry)
+        return carry, carry[0][..., 0]
+
+    @jax.jit
+    def run(X0):
+        B = X0.shape[0]
+        carry = (X0, jnp.ones(B, dtype=bool), jnp.full(B, jnp.nan))
+        (X, alive, t_stop), ys = lax.scan(sample, carry, jnp.arange(n_samples))
+        ys = jnp.concatenate([X0[None, ..., 0], ys], axis=0)
+        return ys, X, jnp.where(alive, 0, 1), t_stop
+
+    return run
