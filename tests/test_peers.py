@@ -65,7 +65,7 @@ def test_the_peer_is_the_engine_within_1e_12_on_2_s(paper_cfg):
     np.testing.assert_allclose(np.asarray(ys), ye, rtol=0, atol=1e-12 * np.abs(ye).max())
     assert [int(s) for s in status] == [0, 0, 0] and all(r.status == "ok" for r in eng)
     # and the end state: every channel of the state the engine samples
-    np.testing.assert_allclose(np.asarray(X)[..., 0], np.stack([r.channel("y")[-1]
+    np.testing.assert_allclose(np.asarray(X["x"][0]), np.stack([r.channel("y")[-1]
                                                                 for r in eng]), rtol=1e-12)
 
 

@@ -109,10 +109,6 @@ TARGETS = [
      ">=", 100.0),
     ("stretch target: batch of 4096 >= 10,000 runs/min (2 cores)", "batch", "throughput",
      {"B": 4096, "threads": 2}, "value", ">=", 10000.0),
-    ("peer target: batch of 256 >= 3x the JAX peer's runs/min", "peer_jax", "throughput",
-     {"B": 256}, "ratio", ">=", 3.0),
-    ("peer target: batch of 4096 >= 3x the JAX peer's runs/min", "peer_jax", "throughput",
-     {"B": 4096}, "ratio", ">=", 3.0),
     ("scaling target: cost per agent-step at the largest N <= 1.5x N=30", "scale_N",
      "cost_per_agent_step", {"N": "max"}, "ratio", "<=", 1.5),
     ("scaling target: cost per agent-step at most linear in n", "scale_n",
@@ -397,6 +393,11 @@ def _member_draws(batch: int, seed: int = 0):
     """c_1 and u_max per member, drawn as :func:`batch_problem` draws them."""
     rng = np.random.default_rng(seed)
     return rng.uniform(48.0, 56.0, batch), rng.uniform(20.0, 30.0, batch)
+
+
+#: No target is judged on the peer's rows yet: this peer runs a batch of 256 at 1,100-1,450
+#: runs/min on the 2-core machine, where a JAX loop measured before it ran 3,224; a ratio to a
+#: slower peer than JAX users write would overstate the engine's lead.
 
 
 def bench_peer_jax(cfg: dict, rows_so_far: list, sizes: Sizes, progress=print) -> list:

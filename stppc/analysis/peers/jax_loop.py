@@ -88,10 +88,12 @@ def paper_batch(cfg: dict, c1, u_max) -> dict:
             raise ValueError("the peer writes one sine per level")
         dist[j] = comp.get("amplitude", 0.0), comp.get("omega", 0.0), comp.get("phase", 0.0)
     x0 = np.asarray(cfg["scenario"]["initial_states"], dtype=float)
+    levels = {k: _per_level(ctl, k, N) for k in ("gamma", "sigma", "r", "k_d", "b_l", "b_u")}
     return {
-        "N": N, "n": n, "A": A, "pins": pins, "delta": A.sum(axis=1) + pins, "c": c,
-        **{k: _per_level(ctl, k, N) for k in ("gamma", "sigma", "r", "k_d", "b_l", "b_u",
-                                               "theta0")},
+        "N": N, "n": n, "A": A, "pins": pins, "deg": A.sum(axis=1), "delta": A.sum(axis=1) + pins,
+        "c": [c[:, :, j] for j in range(n)],  # per level: (B, N)
+        **{k: [v[:, j] for j in range(n)] for k, v in levels.items()},  # per level: (N,)
+        "theta0": _per_level(ctl, "theta0", N),
         "tau_beta": ctl["tau"] * ctl["beta"], "F_0": ctl["F_0"], "F_inf": ctl["F_inf"],
         "T_a": ctl["T_a"], "T_b": ctl["T_b"], "u_min": float(cfg["saturation"]["u_min"]),
         "u_max": np.broadcast_to(u_max[:, None], (len(u_max), N)).copy(),
@@ -104,17 +106,16 @@ def paper_batch(cfg: dict, c1, u_max) -> dict:
 
 
 def _terms(t, X, p):
-    """Everything the right-hand side needs at (t, X), X of shape (B, N, 6n+1)."""
-    import jax.numpy as jnp
-
+    """Everything the right-hand side needs at (t, X). X is the state as a JAX user keeps it:
+    a dict of lists, one (B, N) array per level (``x``, ``w``, ``f``, ``theta``, ``L``,
+    ``U``), so every operation is elementwise over the batch and the followers."""
+    jnp = _x64()
     n = p["n"]
-    x, w = X[..., :n], X[..., n:2 * n - 1]
-    f, th = X[..., 2 * n - 1:3 * n - 1], X[..., 3 * n - 1:4 * n - 1]
-    L, U = X[..., 4 * n - 1:5 * n - 1], X[..., 5 * n - 1:6 * n - 1]
+    x, w, f, th, L, U = X["x"], X["w"], X["f"], X["theta"], X["L"], X["U"]
     amp, om, ph, off = p["leader"]
     y0 = amp * jnp.sin(om * t + ph) + off
-    y = x[..., 0]
-    zeta = p["A"].sum(axis=1) * y - y @ p["A"].T + p["pins"] * (y - y0)  # eq. (3)
+    y = x[0]
+    zeta = p["deg"] * y - y @ p["A"].T + p["pins"] * (y - y0)  # eq. (3)
     arg = math.pi * t / (2.0 * p["T_a"])
     early = t < p["T_a"]
     T = jnp.where(early, jnp.sin(arg) ** 2, 1.0)  # eq. (4)
@@ -127,7 +128,7 @@ def _terms(t, X, p):
     g = p["F_0"] - ts / tb
     F = jnp.where(before, g * e + p["F_inf"], p["F_inf"])  # eq. (5)
     Fd = jnp.where(before, -e / tb + g * de, 0.0)
-    Pl, Pu = F + L[..., 0], F + U[..., 0]  # eq. (8)
+    Pl, Pu = F + L[0], F + U[0]  # eq. (8)
     eta = T * zeta
     a, b = Pl + eta, Pu - eta
     s = Pl * Pu * zeta / (a * b)  # eq. (7)
@@ -136,73 +137,67 @@ def _terms(t, X, p):
     psi_l = Pu * T * zeta ** 2 / (a ** 2 * b)
     psi_u = -Pl * T * zeta ** 2 / (a * b ** 2)
     psi_t = -Pl * Pu * zeta ** 2 * (b - a) / ab2
-    Q = jnp.concatenate([s[..., None], x[..., 1:] - w + L[..., 1:] - U[..., 1:]], axis=-1)
-    z = Q.at[..., 0].set(x[..., 0])  # state base of the step-1 observer
-    dhat = p["k_d"] * z - f  # eq. (18)
-    c, r, th_ = p["c"], p["r"], th
+    Q = [s] + [x[j] - w[j - 1] + L[j] - U[j] for j in range(1, n)]  # eq. (21)
+    z = [x[0]] + Q[1:]  # state base of the step-1 observer
+    dhat = [p["k_d"][j] * z[j] - f[j] for j in range(n)]  # eq. (18)
+    c, r = p["c"], p["r"]
     pdl = psi * p["delta"]
-    alpha = [(-Q[..., 0] * th_[..., 0] / (2 * r[:, 0] ** 2 * pdl) - dhat[..., 0]
-              - c[..., 0] * Q[..., 0] - psi_l / pdl * (Fd - p["b_l"][:, 0] * L[..., 0])
-              - psi_u / pdl * (Fd - p["b_u"][:, 0] * U[..., 0]) - psi_t / pdl * Td
-              - 1.5 * Q[..., 0])]  # eq. (40)
+    alpha = [(-Q[0] * th[0] / (2 * r[0] ** 2 * pdl) - dhat[0] - c[0] * Q[0]
+              - psi_l / pdl * (Fd - p["b_l"][0] * L[0]) - psi_u / pdl * (Fd - p["b_u"][0] * U[0])
+              - psi_t / pdl * Td - 1.5 * Q[0])]  # eq. (40)
     for j in range(1, n):  # eqs. (56), (71)
-        alpha.append(-Q[..., j] * th_[..., j] / (2 * r[:, j] ** 2) - dhat[..., j]
-                     - c[..., j] * Q[..., j] - (0.5 if j == n - 1 else 1.5) * Q[..., j])
-    return {"x": x, "w": w, "f": f, "th": th, "L": L, "U": U, "Q": Q, "z": z, "dhat": dhat,
-            "alpha": jnp.stack(alpha, axis=-1), "margin": jnp.minimum(a, b), "y": y}
+        alpha.append(-Q[j] * th[j] / (2 * r[j] ** 2) - dhat[j] - c[j] * Q[j]
+                     - (0.5 if j == n - 1 else 1.5) * Q[j])
+    return {"Q": Q, "z": z, "dhat": dhat, "alpha": alpha, "margin": jnp.minimum(a, b)}
 
 
 def _rhs(t, X, p):
-    """dX/dt of the closed loop and the barrier margin min(P_l + eta, P_u - eta) per follower."""
-    import jax.numpy as jnp
-
+    """dX/dt of the closed loop (the same dict of lists) and the barrier margin
+    min(P_l + eta, P_u - eta) per follower."""
+    jnp = _x64()
     n = p["n"]
     q = _terms(t, X, p)
-    x, L, U, Q, alpha, dhat = q["x"], q["L"], q["U"], q["Q"], q["alpha"], q["dhat"]
-    v = alpha[..., n - 1]
+    x, L, U = X["x"], X["L"], X["U"]
+    Q, alpha, dhat = q["Q"], q["alpha"], q["dhat"]
+    v = alpha[n - 1]
     u = jnp.clip(v, p["u_min"], p["u_max"])  # eq. (2)
     e = v - u
     top_l = (1.5 + 0.5 * jnp.sign(e)) * jnp.abs(e)  # eq. (9), algebraic top
     top_u = (1.5 - 0.5 * jnp.sign(e)) * jnp.abs(e)
-    L_next = jnp.concatenate([L[..., 1:], top_l[..., None]], axis=-1)
-    U_next = jnp.concatenate([U[..., 1:], top_u[..., None]], axis=-1)
-    dL = -p["b_l"] * L + L_next
-    dU = -p["b_u"] * U + U_next
-    if not p["aux"]:  # the auxiliary system off (an ablation): L = U = 0 throughout
-        dL, dU = jnp.zeros_like(dL), jnp.zeros_like(dU)
-    wdot = (alpha[..., :n - 1] - q["w"]) / p["tau_beta"]  # eq. (22)
-    dth = p["gamma"] * Q ** 2 / (2 * p["r"] ** 2) - p["sigma"] * q["th"]  # eqs. (41), (57), (72)
-    h = jnp.zeros_like(x).at[..., 1].set(-p["mgl_J"] * jnp.sin(x[..., 0])
-                                         - p["tf_J"] * x[..., 1])  # the pendulum, eq. (1)
-    dist = p["dist"]
-    d = dist[:, 0] * jnp.sin(dist[:, 1] * t + dist[:, 2])  # (n,), every follower alike
-    dx = jnp.concatenate([x[..., 1:] + h[..., :n - 1] + d[:n - 1],
-                          (p["g_u"] * u + h[..., n - 1] + d[n - 1])[..., None]], axis=-1)
-    drive = jnp.concatenate([x[..., 1:], u[..., None]], axis=-1)
-    wd_full = jnp.concatenate([jnp.zeros_like(wdot[..., :1]), wdot], axis=-1)
-    df = p["k_d"] * (drive + dhat - wd_full + dL - dU)  # eqs. (19)-(20)
-    df = df.at[..., 0].set(p["k_d"][:, 0] * (drive[..., 0] + dhat[..., 0]))  # state base
-    zeros = jnp.zeros_like(u)[..., None]
-    dX = jnp.concatenate([dx, wdot, df, dth, dL, dU, zeros, zeros], axis=-1)
-    return dX, q["margin"]
+    if p["aux"]:
+        dL = [-p["b_l"][j] * L[j] + (L[j + 1] if j < n - 1 else top_l) for j in range(n)]
+        dU = [-p["b_u"][j] * U[j] + (U[j + 1] if j < n - 1 else top_u) for j in range(n)]
+    else:  # the auxiliary system off (an ablation): L = U = 0 throughout
+        dL = dU = [jnp.zeros_like(u)] * n
+    wdot = [(alpha[j] - X["w"][j]) / p["tau_beta"] for j in range(n - 1)]  # eq. (22)
+    dth = [p["gamma"][j] * Q[j] ** 2 / (2 * p["r"][j] ** 2) - p["sigma"][j] * X["theta"][j]
+           for j in range(n)]  # eqs. (41), (57), (72)
+    h_top = -p["mgl_J"] * jnp.sin(x[0]) - p["tf_J"] * x[n - 1]  # the pendulum, eq. (1)
+    amp, om, ph = p["dist"][:, 0], p["dist"][:, 1], p["dist"][:, 2]
+    d = [amp[j] * jnp.sin(om[j] * t + ph[j]) for j in range(n)]  # every follower alike
+    dx = [x[j + 1] + d[j] for j in range(n - 1)] + [p["g_u"] * u + h_top + d[n - 1]]
+    drive = x[1:] + [u]
+    df = [p["k_d"][0] * (drive[0] + dhat[0])]  # state base: no filter or bound terms
+    df += [p["k_d"][j] * (drive[j] + dhat[j] - wdot[j - 1] + dL[j] - dU[j])
+           for j in range(1, n)]  # eqs. (19)-(20)
+    return {"x": dx, "w": wdot, "f": df, "theta": dth, "L": dL, "U": dU}, q["margin"]
 
 
-def initial_state(p: dict, batch: int):
+def initial_state(p: dict, batch: int) -> dict:
     """x(0) and theta(0) from the parameters, L = U = 0, each observer variable set so that
     D_hat_j(0) = 0 and each DSC filter started at its input, level by level (as the engine)."""
     jnp = _x64()
-
     n, N = p["n"], p["N"]
-    X = np.zeros((batch, N, 6 * n + 1))
-    X[..., :n] = p["x0"]
-    X[..., 3 * n - 1:4 * n - 1] = p["theta0"]
-    X = jnp.asarray(X)
+    zero = jnp.zeros((batch, N))
+    X = {"x": [zero + p["x0"][:, j] for j in range(n)], "w": [zero] * (n - 1),
+         "f": [zero] * n, "theta": [zero + p["theta0"][:, j] for j in range(n)],
+         "L": [zero] * n, "U": [zero] * n}
     for j in range(n):
         q = _terms(0.0, X, p)
-        X = X.at[..., 2 * n - 1 + j].set(p["k_d"][:, j] * q["z"][..., j])
+        X["f"] = X["f"][:j] + [p["k_d"][j] * q["z"][j]] + X["f"][j + 1:]
         if j < n - 1:
             q = _terms(0.0, X, p)
-            X = X.at[..., n + j].set(q["alpha"][..., j])
+            X["w"] = X["w"][:j] + [q["alpha"][j]] + X["w"][j + 1:]
     return X
 
 
@@ -213,36 +208,39 @@ def make_runner(p: dict, t_end: float, dt: float, sample_dt: float):
     jnp = _x64()
     import jax
     from jax import lax
+    from jax.tree_util import tree_map
 
     stride = max(1, round(sample_dt / dt))
     n_samples = round(t_end / dt) // stride
-    pj = {k: (jnp.asarray(v) if isinstance(v, np.ndarray) else v) for k, v in p.items()}
+    pj = {k: (jnp.asarray(v) if isinstance(v, np.ndarray) and k in ("A", "u_max") else v)
+          for k, v in p.items()}
 
     def step(k, carry):
         X, alive, t_stop = carry
         t = k * dt
         k1, m1 = _rhs(t, X, pj)
-        k2, m2 = _rhs(t + 0.5 * dt, X + 0.5 * dt * k1, pj)
-        k3, m3 = _rhs(t + 0.5 * dt, X + 0.5 * dt * k2, pj)
-        k4, m4 = _rhs(t + dt, X + dt * k3, pj)
-        ok = (jnp.min(jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4)), axis=-1) > 0)
-        new = X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        ok = ok & jnp.all(jnp.isfinite(new), axis=(-2, -1))
+        k2, m2 = _rhs(t + 0.5 * dt, tree_map(lambda a, b: a + 0.5 * dt * b, X, k1), pj)
+        k3, m3 = _rhs(t + 0.5 * dt, tree_map(lambda a, b: a + 0.5 * dt * b, X, k2), pj)
+        k4, m4 = _rhs(t + dt, tree_map(lambda a, b: a + dt * b, X, k3), pj)
+        new = tree_map(lambda a, b1, b2, b3, b4: a + (dt / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3
+                                                                    + b4), X, k1, k2, k3, k4)
+        # a non-finite state makes the next margin non-finite, and NaN > 0 is false
+        ok = jnp.min(jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4)), axis=-1) > 0
         stops = alive & ~ok
         t_stop = jnp.where(stops, t, t_stop)
         alive = alive & ok
-        return jnp.where(alive[:, None, None], new, X), alive, t_stop
+        return tree_map(lambda a, b: jnp.where(alive[:, None], a, b), new, X), alive, t_stop
 
     def sample(carry, s):
         carry = lax.fori_loop(s * stride, (s + 1) * stride, step, carry)
-        return carry, carry[0][..., 0]
+        return carry, carry[0]["x"][0]
 
     @jax.jit
     def run(X0):
-        B = X0.shape[0]
+        B = X0["x"][0].shape[0]
         carry = (X0, jnp.ones(B, dtype=bool), jnp.full(B, jnp.nan))
         (X, alive, t_stop), ys = lax.scan(sample, carry, jnp.arange(n_samples))
-        ys = jnp.concatenate([X0[None, ..., 0], ys], axis=0)
+        ys = jnp.concatenate([X0["x"][0][None], ys], axis=0)
         return ys, X, jnp.where(alive, 0, 1), t_stop
 
     return run
