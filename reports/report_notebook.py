@@ -483,6 +483,7 @@ else:
         display(HTML(runs.reset_index().map(fmt).to_html(index=False, classes="runs")))
     full = metrics.pivot_table(index=["metric", "unit", "agent"], columns="run",
                                values="value", aggfunc="first")
+    full["meaning"] = [describe(m) for m, _, _ in full.index]
     display(HTML(details("all metrics of all compare runs, per follower",
                          full.map(fmt).to_html(classes="all-metrics"))))
 
@@ -516,6 +517,7 @@ else:
                  + ".</p>"))
     full = ablation.pivot_table(index=["metric", "unit"], columns="job", values="value",
                                 aggfunc="first")
+    full["meaning"] = [describe(m) for m, _ in full.index]
     display(HTML(details("all metrics of all ablation jobs (worst follower)",
                          full.map(fmt).to_html(classes="all-metrics"))))
 

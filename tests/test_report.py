@@ -115,6 +115,8 @@ def test_report_embeds_eight_figures_and_the_scorecard(tmp_path):
     comparison = page[page.index('id="comparison"'):]
     comparison = comparison[: comparison.index("</table>")]
     assert "<th>meaning</th>" in comparison  # every metric name beside what it is
+    every = page[page.index('class="dataframe all-metrics"'):]
+    assert "<th>meaning</th>" in every[: every.index("</thead>")]  # the full table too
     shown = re.findall(r'<th rowspan="\d+" valign="top">(\w+)</th>|<th>(\w+)</th>\s*<th>',
                        comparison)
     shown = {a or b for a, b in shown} & set(

@@ -408,7 +408,7 @@ def bench_peer_jax(cfg: dict, rows_so_far: list, sizes: Sizes, progress=print) -
     engine's 2-thread throughput at the same B from ``rows_so_far`` (ratio: the engine's
     runs/min over the peer's). Without JAX, or for a config the peer does not implement, one
     row says why and nothing is timed."""
-    from .peers import jax_loop
+    from .peers import jax_loop  # deferred: the peer is optional, its module is small
 
     why = jax_loop.available() or "; ".join(jax_loop.unsupported(cfg))
     if why:
@@ -435,7 +435,7 @@ def bench_peer_jax(cfg: dict, rows_so_far: list, sizes: Sizes, progress=print) -
     if not (rel <= PEER_CHECK_RTOL and same_status):
         progress(f"[bench] peer_jax: differs from the engine (relative {rel:.3g}); not timed")
         return rows
-    import jax
+    import jax  # deferred: optional (the extra peers), imported only when installed
 
     engine_rate = {r["B"]: r["value"] for r in rows_so_far
                    if r["case"] == "batch" and r["parameter"] == "throughput"

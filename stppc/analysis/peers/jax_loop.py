@@ -30,7 +30,7 @@ READINGS = {"name": "stppc", "F_form": "paper", "aux_top": "algebraic", "observe
 def available() -> str | None:
     """None when JAX can be imported, else why not (the bench prints it and skips the peer)."""
     try:
-        import jax  # noqa: F401  (only whether it imports)
+        import jax  # noqa: F401  (deferred: only whether it imports)
     except ImportError as exc:
         return f"JAX not installed ({exc.name}); pip install -e '.[peers]'"
     return None
@@ -53,10 +53,10 @@ def unsupported(cfg: dict) -> list[str]:
 
 def _x64():
     """jax.numpy with float64 switched on (JAX computes in float32 unless told)."""
-    import jax
+    import jax  # deferred: JAX is optional (the extra peers) and takes seconds to load
 
     jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
+    import jax.numpy as jnp  # deferred: after float64 is switched on
 
     return jnp
 
@@ -206,6 +206,7 @@ def make_runner(p: dict, t_end: float, dt: float, sample_dt: float):
     for the batch parameters ``p``: RK4 with step ``dt`` to ``t_end``, y sampled every
     ``sample_dt`` (from t = 0); status 0 ok, 1 singular (a margin reached zero)."""
     jnp = _x64()
+    # deferred: JAX is optional (the extra peers) and takes seconds to load
     import jax
     from jax import lax
     from jax.tree_util import tree_map
