@@ -30,8 +30,14 @@ def test_counted_rhs_is_the_compiled_rhs(paper_cfg):
     assert ops["per_time"]["sin"] >= 1  # the leader, at least
 
 
-def test_bench_tiny_writes_every_case(paper_cfg, tmp_path):
+def test_bench_tiny_writes_every_case(paper_cfg, tmp_path, monkeypatch):
+    from stppc.analysis.peers import jax_loop
+
+    # the JAX peer runs in tests/test_peers.py, in a child: JAX's threads in this process
+    # would make the forks of later tests unsafe
+    monkeypatch.setattr(jax_loop, "available", lambda: "not in this test")
     df = bench.run_benchmarks(paper_cfg, bench.Sizes.tiny(), progress=lambda s: None)
+    assert df.loc[df["case"] == "peer_jax", "parameter"].tolist() == ["skipped"]
     assert list(df.columns) == bench.COLUMNS
     assert {"paper_run", "batch", "scale_N", "scale_n", "limit", "context"} <= set(df["case"])
     run = df[(df["case"] == "paper_run") & (df["parameter"] == "time_per_run")].iloc[0]
