@@ -879,6 +879,9 @@ def _on_signal(signum, frame) -> None:
     if _STOP["signum"] is not None:  # already stopping: a second Ctrl-C must not cut cleanup
         return
     _STOP["signum"] = signum
+    # the staging first: the stage may not come back soon from where the signal found it
+    # (numba loading a kernel) and be killed before its own cleanup runs
+    store.discard_open_staging()
     end_children()
     raise Interrupted(signum)
 

@@ -419,3 +419,37 @@ def test_a_symlinked_out_dir_commits_where_the_data_lives(short_cfg, tmp_path):
     assert alias.is_symlink() and alias.resolve() == real.resolve()
     assert tracking.load_record(real)["config"]["saturation"]["u_max"] == 25.0
     assert store.verify(real) == []
+
+
+def test_a_stop_signal_removes_the_open_staging_at_once(tmp_path, monkeypatch):
+    """The stop-signal handler removes this process's open staging before anything else: a
+    stage that does not come back soon from where the signal found it (numba loading a
+    kernel) and is killed after the grace leaves none. A commit under way is left alone, and
+    so is a staging directory another process (a forked parent) opened."""
+    from pipelines import common
+
+    open_, committing, theirs = (store.Staging(tmp_path / name, None) for name in "abc")
+    committing.committing = True
+    store._OPEN[theirs.dir] = (os.getpid() + 1, theirs)
+    monkeypatch.setattr(common, "end_children", lambda: [])
+    monkeypatch.setitem(common._STOP, "signum", None)
+    try:
+        with pytest.raises(common.Interrupted):
+            common._on_signal(15, None)
+        assert not open_.dir.exists() and committing.dir.exists() and theirs.dir.exists()
+        assert store.discard_open_staging() == []  # nothing of this process left open
+    finally:
+        for st in (committing, theirs):
+            st.discard()
+    assert not store._OPEN
+
+
+def test_commit_and_discard_close_the_staging(tmp_path):
+    st = store.Staging(tmp_path / "run", None)
+    st.write_bytes(b"x", "a.bin")
+    assert st.dir in store._OPEN
+    st.commit({"status": "ok"})
+    assert st.dir not in store._OPEN and (tmp_path / "run" / "a.bin").is_file()
+    other = store.Staging(tmp_path / "run2", None)
+    other.discard()
+    assert other.dir not in store._OPEN and not other.dir.exists()

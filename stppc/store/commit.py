@@ -100,6 +100,7 @@ __all__ = [
     "commit_container",
     "config_hash",
     "damage_text",
+    "discard_open_staging",
     "file_sha256",
     "forget_digests",
     "frontier_run",
@@ -746,6 +747,25 @@ def swap_in(staging: Path, target: Path) -> None:
     _fsync_dir(target.parent)
 
 
+#: The staging directories this process has open (created, neither committed nor discarded),
+#: with the pid that created them (a forked child inherits the mapping, not the directories).
+_OPEN: dict[Path, tuple[int, Staging]] = {}
+
+
+def discard_open_staging() -> list[Path]:
+    """Remove every staging directory this process has open and is not swapping in: called
+    when a stop signal arrives, so that a stage that does not come back soon from where the
+    signal found it (numba loading a kernel, say) and is then killed leaves none behind. A
+    commit under way is left to finish or to be undone by :func:`recover`."""
+    gone = []
+    for d, (pid, st) in list(_OPEN.items()):
+        if pid == os.getpid() and not st.committing:
+            shutil.rmtree(d, ignore_errors=True)
+            _OPEN.pop(d, None)
+            gone.append(d)
+    return gone
+
+
 class Staging:
     """A new run being written beside its target; :meth:`commit` makes it the run.
 
@@ -763,6 +783,8 @@ class Staging:
         side = sidecar(self.target)
         side.mkdir(parents=True, exist_ok=True)
         self.dir = side / f"{STAGING_PREFIX}{host_name()}~{os.getpid()}~{secrets.token_hex(4)}"
+        self.committing = False
+        _OPEN[self.dir] = (os.getpid(), self)  # before it exists: a signal finds it at once
         self.dir.mkdir()
         self.names: list[str] = []
 
@@ -790,10 +812,13 @@ class Staging:
         rec = sealed({**record, "files": manifest(self.dir, self.names)})
         io.write_json(rec, self.dir / RECORD_NAME)
         _fsync_dir(self.dir)
+        self.committing = True
         swap_in(self.dir, self.target)
+        _OPEN.pop(self.dir, None)
         return rec
 
     def discard(self) -> None:
+        _OPEN.pop(self.dir, None)
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
