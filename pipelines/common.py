@@ -767,11 +767,10 @@ def _run_cli(main) -> None:
 #: ablation driver's sweeps, launcher workers): the outermost process reports an interruption,
 #: so a Ctrl-C that reaches the whole process group still gives one line.
 NESTED_MARK = "STPPC_NESTED"
-#: Seconds the child processes get to end (and remove their staging) after SIGTERM, before
-#: they are killed. Children that end sooner cost nothing; 5 s was once too short for a sweep
-#: worker on a loaded 2-core machine (it was killed and left its staging directory, which the
-#: store removes on the job's next run, but an interrupt should leave none).
-CHILD_GRACE_S = 15.0
+#: Seconds the child processes get to end after SIGTERM, before they are killed. Their
+#: staging is removed by their signal handler at once (:func:`_on_signal`), so a child that
+#: does not come back in time (inside numba loading a kernel, say) leaves none when killed.
+CHILD_GRACE_S = 5.0
 #: Signals that stop a stage: one line, exit status 128 + signal (130, 143).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
