@@ -72,22 +72,11 @@ needs_jax = pytest.mark.skipif(importlib.util.find_spec("jax") is None,
 
 def _engine_batch(cfg, c1, umax, sample_dt):
     from stppc.config.scenario import build_problem
-    from stppc.engine.layout import A_UMAX, G_C
-    from stppc.engine.problem import Problem
     from stppc.engine.simulate import run_rk4
 
     p = build_problem(cfg)
-    B = len(c1)
-
-    def rep(a):
-        return np.repeat(a, B, axis=0)
-
-    gains, agent = rep(p.gains), rep(p.agent)
-    gains[:, :, 0, G_C] = np.asarray(c1)[:, None]
-    agent[:, :, A_UMAX] = np.asarray(umax)[:, None]
-    return run_rk4(Problem(gains, agent, rep(p.scen), rep(p.flags), rep(p.dist), rep(p.indptr),
-                           rep(p.indices), rep(p.weights), rep(p.pins), p.t_end, p.dt,
-                           sample_dt), parallel=False)
+    return run_rk4(bench.batch_problem(p, len(c1), sample_dt, draws=(c1, umax)),
+                   parallel=False)
 
 
 @needs_jax
@@ -106,7 +95,7 @@ def _peer_is_the_engine(paper_cfg):
     ye = np.stack([r.channel("y") for r in eng], axis=1)
     np.testing.assert_allclose(np.asarray(ys), ye, rtol=0, atol=1e-12 * np.abs(ye).max())
     assert [int(s) for s in status] == [0, 0, 0] and all(r.status == "ok" for r in eng)
-    # and the end state: every channel of the state the engine samples
+    # and y at the end state
     np.testing.assert_allclose(np.asarray(X["x"][0]), np.stack([r.channel("y")[-1]
                                                                 for r in eng]), rtol=1e-12)
 

@@ -72,6 +72,7 @@ __all__ = [
     "bench_batch",
     "bench_limit",
     "bench_paper_run",
+    "bench_peer_jax",
     "bench_scale_N",
     "bench_scale_n",
     "chain_config",
@@ -80,6 +81,7 @@ __all__ = [
     "format_table",
     "lower_bound",
     "main",
+    "member_draws",
     "ring_config",
     "run_benchmarks",
     "scaling_figure",
@@ -246,18 +248,24 @@ def chain_config(base: dict, order: int, n_agents: int, t_end: float, sample_dt:
     return c
 
 
-def batch_problem(p: Problem, batch: int, sample_dt: float, seed: int = 0) -> Problem:
-    """``batch`` copies of the single-run problem ``p`` with c_1 and u_max drawn per run
-    (c_1 in [48, 56], u_max in [20, 30]) and output every ``sample_dt``."""
+def member_draws(batch: int, seed: int = 0):
+    """c_1 in [48, 56] and u_max in [20, 30] per member: the parameters a batch varies."""
     rng = np.random.default_rng(seed)
+    return rng.uniform(48.0, 56.0, batch), rng.uniform(20.0, 30.0, batch)
+
+
+def batch_problem(p: Problem, batch: int, sample_dt: float, seed: int = 0, draws=None) -> Problem:
+    """``batch`` copies of the single-run problem ``p`` with c_1 and u_max per run
+    (``draws``, default :func:`member_draws`) and output every ``sample_dt``."""
+    c1, u_max = member_draws(batch, seed) if draws is None else draws
 
     def rep(a):
         return np.repeat(a, batch, axis=0)
 
     gains = rep(p.gains)
-    gains[:, :, 0, G_C] = rng.uniform(48.0, 56.0, batch)[:, None]
+    gains[:, :, 0, G_C] = np.asarray(c1, dtype=float)[:, None]
     agent = rep(p.agent)
-    agent[:, :, A_UMAX] = rng.uniform(20.0, 30.0, batch)[:, None]
+    agent[:, :, A_UMAX] = np.asarray(u_max, dtype=float)[:, None]
     return Problem(gains, agent, rep(p.scen), rep(p.flags), rep(p.dist), rep(p.indptr),
                    rep(p.indices), rep(p.weights), rep(p.pins), p.t_end, p.dt, sample_dt)
 
@@ -389,12 +397,6 @@ PEER_CHECK_T = 2.0
 PEER_CHECK_RTOL = 1e-12
 
 
-def _member_draws(batch: int, seed: int = 0):
-    """c_1 and u_max per member, drawn as :func:`batch_problem` draws them."""
-    rng = np.random.default_rng(seed)
-    return rng.uniform(48.0, 56.0, batch), rng.uniform(20.0, 30.0, batch)
-
-
 #: No target is judged on the peer's rows yet: this peer runs a batch of 256 at 1,100-1,450
 #: runs/min on the 2-core machine, where a JAX loop measured before it ran 3,224; a ratio to a
 #: slower peer than JAX users write would overstate the engine's lead.
@@ -420,7 +422,7 @@ def bench_peer_jax(cfg: dict, rows_so_far: list, sizes: Sizes, progress=print) -
     p = build_problem(c)
     bp = batch_problem(p, 4, 0.01)
     eng = run_rk4(bp, parallel=False)
-    c1, umax = _member_draws(4)
+    c1, umax = member_draws(4)
     pp = jax_loop.paper_batch(c, c1, umax)
     run = jax_loop.make_runner(pp, p.t_end, p.dt, 0.01)
     ys, _, status, _ = run(jax_loop.initial_state(pp, 4))
@@ -442,7 +444,7 @@ def bench_peer_jax(cfg: dict, rows_so_far: list, sizes: Sizes, progress=print) -
                    and r["threads"] == max(sizes.threads)}
     n_steps = round(sizes.paper_t_end / 1e-3)
     for B in [b for b in PEER_BATCHES if b in sizes.batches]:
-        c1, umax = _member_draws(B)
+        c1, umax = member_draws(B)
         pp = jax_loop.paper_batch(cfg, c1, umax)
         X0 = jax_loop.initial_state(pp, B)
         run = jax_loop.make_runner(pp, sizes.paper_t_end, 1e-3, sizes.batch_sample_dt)
