@@ -1,5 +1,6 @@
 import copy
 import os
+import threading
 from pathlib import Path
 
 import pytest
@@ -70,6 +71,16 @@ KERNEL_VARIANTS = (
     ("rk4_chunk_serial", 3, "run_rk4(prob, parallel=False, progress=False)"),
     ("rhs_flat", 2, "run_solve_ivp(prob)"),
 )
+
+
+def _variant_call(call: str, prob) -> None:
+    """Run one call of :data:`KERNEL_VARIANTS` on ``prob`` in this process."""
+    from stppc.engine.simulate import run_rk4, run_solve_ivp
+
+    if call.startswith("run_solve_ivp"):
+        run_solve_ivp(prob)
+    else:
+        run_rk4(prob, parallel="parallel=True" in call, progress=False)
 _PRECOMPILE = """\
 import json, sys
 from stppc.config.scenario import build_problem
@@ -78,6 +89,36 @@ with open(sys.argv[1]) as fh:
     prob = build_problem(json.load(fh))
 {call}
 """
+
+
+def variant_config(order: int) -> dict:
+    """The short paper-scenario config (0.6 s) of system order ``order`` the variants of
+    :data:`KERNEL_VARIANTS` are compiled and loaded with."""
+    import json
+
+    from stppc.analysis.gate_scenarios import CHAIN3  # gains and states for n = 3
+
+    third = [f"{k}={json.dumps(v).replace(' ', '')}" for k, v in CHAIN3.items() if k != "plant"]
+    return compose_plain({2: ["solver.t_end=0.6"],
+                          3: ["plant=chain3", "solver.t_end=0.6", *third]}[order])
+
+
+_LOADED: set = set()
+_LOADING = threading.Lock()  # a thread that forks waits for the loading: no fork inside it
+
+
+def load_kernels() -> None:
+    """Load every variant of :data:`KERNEL_VARIANTS` into this process once (from numba's
+    cache; a second or so each): the children this process forks inherit the loaded machine
+    code, instead of each loading the variants it uses again."""
+    with _LOADING:
+        if os.getpid() in _LOADED:
+            return
+        from stppc.config.scenario import build_problem
+
+        for _name, order, call in KERNEL_VARIANTS:
+            _variant_call(call, build_problem(variant_config(order)))
+        _LOADED.add(os.getpid())
 
 
 def _variant_cached(cache_dir: Path, name: str, order: int) -> bool:
@@ -100,16 +141,12 @@ def precompile_kernels(tmp_dir: Path) -> list[str]:
     cache = Path(numba.config.CACHE_DIR or "")
     if not numba.config.CACHE_DIR:
         return []
-    from stppc.analysis.gate_scenarios import CHAIN3  # gains and states for n = 3
-
-    third = [f"{k}={json.dumps(v).replace(' ', '')}" for k, v in CHAIN3.items() if k != "plant"]
-    short = {2: ["solver.t_end=0.6"], 3: ["plant=chain3", "solver.t_end=0.6", *third]}
     procs, done = [], []
     for name, order, call in KERNEL_VARIANTS:
         if _variant_cached(cache, name, order):
             continue
         cfg_file = tmp_dir / f"precompile-{name}-{order}.json"
-        cfg_file.write_text(json.dumps(compose_plain(short[order])))
+        cfg_file.write_text(json.dumps(variant_config(order)))
         script = tmp_dir / f"precompile-{name}-{order}.py"
         script.write_text(_PRECOMPILE.format(call=call))
         err = open(tmp_dir / f"precompile-{name}-{order}.err", "w+")  # noqa: SIM115 (open while it runs)

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.conftest import compose_plain
+from tests.conftest import compose_plain, load_kernels
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -84,9 +84,10 @@ class Forked:
 
 
 #: Imported in the test process before the first fork, so that no child imports them (numba,
-#: scipy and pandas through the simulation and analysis code: seconds per child otherwise).
+#: scipy and pandas through the simulation and analysis code, matplotlib, which the figures
+#: defer: seconds per child otherwise).
 INHERITED = ("stppc.stages.simulate", "stppc.analysis.comparison", "stppc.store.tracking",
-             "stppc.store.io")
+             "stppc.store.io", "matplotlib.figure", "matplotlib.backends.backend_agg")
 
 
 def start_cli(module: str, *args, cwd=ROOT, env=None, logs=None,
@@ -112,6 +113,7 @@ def start_cli(module: str, *args, cwd=ROOT, env=None, logs=None,
 
     Plugins.instance()  # Hydra's scan of its plugins, once
     common = importlib.import_module("pipelines.common")
+    load_kernels()
 
     if logs is None:
         fd, out = tempfile.mkstemp(prefix="stppc-cli-", suffix=".out")

@@ -57,6 +57,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from tests.conftest import load_kernels
 from tests.stage_configs import run_cli
 
 pytestmark = [pytest.mark.cli]
@@ -666,7 +667,7 @@ def run_lane(sb: Sandbox, cmds: list[Command]) -> list[str]:
 INHERITED = ("pipelines.reproduce", "pipelines.simulate", "pipelines.compare", "pipelines.ablate",
              "pipelines.robustness", "pipelines.check", "stppc.viz.figures",
              "stppc.analysis.ablation", "stppc.store.runs", "jupytext", "nbformat", "nbclient",
-             "nbconvert")
+             "nbconvert", "matplotlib.figure", "matplotlib.backends.backend_agg")
 
 
 #: Sections run in the first scratch checkout (the results/paper set and what builds on it);
@@ -680,6 +681,7 @@ def test_readme_commands_do_what_they_say(tmp_path):
     cmds = readme_commands()
     for name in INHERITED:  # imported once here, not in every forked child
         importlib.import_module(name)
+    load_kernels()  # here, before the threads fork
     lanes = [[c for c in cmds if c.section in PAPER_SET_SECTIONS],
              [c for c in cmds if c.section not in PAPER_SET_SECTIONS]]
     boxes = [Sandbox(tmp_path / f"lane{k}") for k in range(len(lanes))]

@@ -12,10 +12,10 @@ parsing, ``cli(main)`` and write points, without a new interpreter importing num
 Hydra for each of the many kills; a SIGKILL at a write point kills that child there). The
 reference runs the resumed ones are compared with are real processes, in fresh directories,
 and list the write points the kills are given. The report's runs are forked children too;
-the notebook kernel each starts is a real process. The killed children of the robustness and
-figures stages take the analysis, or the drawn and rendered figures, from the test process
-(computed there once; every write point of those stages comes after them); their good runs
-and resumed runs compute their own.
+the notebook kernel each starts is a real process. The killed children of the compare,
+robustness and figures stages take the analysis, or the drawn and rendered figures, from the
+test process (computed there once; every write point of those stages comes after them);
+their good runs and resumed runs compute their own.
 """
 
 from __future__ import annotations
@@ -129,50 +129,55 @@ def _kill_everywhere(args, out, tmp_path, good, points):
     return copies
 
 
+#: The stages whose analysis :func:`_computed_once` can hand to their killed children.
+COMPUTED_ONCE = ("compare", "robustness")
+
+
 @contextlib.contextmanager
-def _robustness_computed_once(args):
-    """The robustness analysis of ``args`` computed once here, in the test process, and
-    returned by the robustness stage's :func:`stppc.analysis.robustness.compute` for that
-    config in the forked children started inside the block (they inherit it): every write
-    point of the stage comes after the analysis
-    (:func:`~stppc.stages.robustness._robustness_into`), so
-    a child killed at any of them still runs the command line, the lock, the staging and the
+def _computed_once(stage, args):
+    """The analysis of ``args`` (the compare or the robustness stage's ``compute``) computed
+    once here, in the test process, and returned by the stage's ``compute`` for that config
+    in the forked children started inside the block (they inherit it): every write point of
+    the stage's run comes after its analysis (``_compare_into``, ``_robustness_into``), so a
+    child killed at any of them still runs the command line, the lock, the staging and the
     commit, without the seconds of simulation before its first write. Other configs, and
     every child started after the block, compute as usual."""
-    from stppc.stages import robustness as rstage
+    import importlib
+
     from tests.stage_configs import compose_stage
 
-    cfg = compose_stage("robustness", list(args[1:]))
+    module = importlib.import_module(f"stppc.stages.{stage}")
+    cfg = compose_stage(stage, list(args[1:]))
     h = store.config_hash(cfg)
-    real = rstage.compute
+    real = module.compute
     done = {h: real(copy.deepcopy(cfg))}
 
     def compute(c):
         hit = done.get(store.config_hash(c))
         return hit if hit is not None else real(c)
 
-    rstage.compute = compute
+    module.compute = compute
     try:
         yield h
     finally:
-        rstage.compute = real
+        module.compute = real
 
 
 @pytest.mark.parametrize("stage", list(LEAF_STAGES))
 def test_kill_at_every_write_point_keeps_the_old_run_and_resumes_identically(stage,
                                                                              tmp_path):
     """The reference run (a real process, in a fresh directory) lists the write points; the
-    good run, every kill and the resume are forked children. The robustness stage's killed
-    children take its analysis from :func:`_robustness_computed_once`; its good run, its
-    reference and its resumed run compute it."""
+    good run, every kill and the resume are forked children. The killed children of the
+    compare and robustness stages take their analysis from :func:`_computed_once`; their good
+    runs, references and resumed runs compute it."""
     args = LEAF_STAGES[stage]
     ref = tmp_path / "ref"
     points = _write_points([*args, f"out_dir={ref}"], tmp_path, run=_process)
     out = tmp_path / "out"
     assert _run([*args, OTHER, f"out_dir={out}"]).returncode == 0  # a good run, other config
     good = _state(out)
-    if stage == "robustness":
-        with _robustness_computed_once(args) as h:
+    if stage in COMPUTED_ONCE:
+        with _computed_once(stage, args) as h:
             assert h == _state(ref)[0]  # the config the killed children compute
             copies = _kill_everywhere(args, out, tmp_path, good, points)
     else:
