@@ -14,7 +14,7 @@ export MKL_NUM_THREADS ?= 1
 help:
 	@echo "make reproduce  - every stage of the paper reproduction, then the report (NAME=, ARGS=, FORCE=1)"
 	@echo "make test       - the whole test suite, what CI runs (TEST_WORKERS=2, ARGS= for pytest)"
-	@echo "make test-fast  - the unit tests but the slow sweeps (equations, metrics, claims; about a minute)"
+	@echo "make test-fast  - the unit tests but the slow sweeps (equations, metrics, claims; about half a minute)"
 	@echo "make simulate   - the simulate stage into results/paper/simulate (ARGS= Hydra overrides)"
 	@echo "make compare    - STPPC against the baseline and the benchmark designs into results/paper/compare"
 	@echo "make ablate     - the standard ablation set as Hydra multiruns into results/paper/ablate"
@@ -59,9 +59,9 @@ test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 # the edit loop: the equation, metric and claim tests (marker unit) but the exhaustive sweeps
-# marked slow, in one process (make mutants runs every unit test)
+# marked slow, on the same workers as make test (make mutants runs every unit test)
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "unit and not slow" $(ARGS)
+	$(PY) -m pytest -q -m "unit and not slow" -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 bench: $(STAMP)
 	$(PY) -m stppc.analysis.bench
