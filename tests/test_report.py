@@ -325,3 +325,20 @@ def test_designs_section_leaderboard_and_golden_scenarios(tmp_path):
         assert f"{name} {info['of']} {info['why']}" in prov
     assert "paper scenario (Section 4) stppc, baseline Golden metrics of the paper scenario" \
         in prov
+
+
+@pytest.mark.parametrize("figures", [True, False])
+def test_a_missing_result_set_is_refused_naming_it(tmp_path, figures):
+    """A result set that is not there is bad input, named by its key, also when a figures
+    directory exists (whose record cannot vouch for tables that are not there); nothing is
+    written."""
+    from stppc.errors import ConfigError
+
+    fig = tmp_path / "figs"
+    if figures:
+        fig.mkdir()
+    cfg = {**compose_stage("report"), "results": str(tmp_path / "nosuch"), "figures": str(fig),
+           "out": str(tmp_path / "build" / "report.html")}
+    with pytest.raises(ConfigError, match=r"results=.*nosuch.*no such directory"):
+        report_stage(cfg)
+    assert not (tmp_path / "build").exists()

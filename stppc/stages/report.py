@@ -143,10 +143,9 @@ def validate(cfg: dict) -> None:
     t = cfg.get("timeout")
     if isinstance(t, bool) or not isinstance(t, (int, float)) or t <= 0:
         raise ConfigError("timeout", t, "must be a number of seconds > 0")
-    if not Path(cfg["results"]).is_dir() and not Path(cfg["figures"]).is_dir():
+    if not Path(cfg["results"]).is_dir():  # figures alone cannot vouch for any table
         raise ConfigError("results", cfg["results"],
-                          "neither the results nor the figures directory exists: run the "
-                          "earlier stages first")
+                          "no such directory: run the earlier stages first (make reproduce)")
 
 
 def parameters_source(cfg: dict) -> str:
