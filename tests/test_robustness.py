@@ -215,6 +215,47 @@ def test_rbd_fast_index_is_salibs_estimate_and_undefined_for_a_constant_outcome(
     assert rob.rbd_harmonics(64, 10) == 4 and rob.rbd_harmonics(512, 10) == 10
 
 
+def _salib_s1(x, y, m):
+    """SALib's RBD-FAST index of one sample, step by step (0 for a constant y)."""
+    from SALib.analyze import rbd_fast
+
+    if np.all(y == y[0]):
+        return 0.0
+    s1 = rbd_fast.compute_first_order(rbd_fast.permute_outputs(x, y), m)
+    return float(rbd_fast.unskew_S1(s1, m, y.size))
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("n", [64, 512])
+def test_rbd_s1_over_resamples_is_salibs_index_of_each_resample(n):
+    """The batched index equals SALib's, resample by resample, to the last bit: on bootstrap
+    resamples of a Sobol design (with repeated x, so the order of ties counts), on a rare
+    binary outcome (some resamples constant: 0) and on a continuous one; and the bootstrap
+    standard error the robustness stage reports is the one of SALib's function applied to
+    each resample in turn (the stage's former, unbatched path)."""
+    from scipy import stats
+    from scipy.stats import qmc
+
+    u = qmc.Sobol(2, scramble=True, seed=1).random(n)
+    rng = np.random.default_rng(5)
+    idx = rng.integers(0, n, (300, n))
+    m = rob.rbd_harmonics(n, 10)
+    rare = u[:, 0] >= np.sort(u[:, 0])[-2]  # two points: about e^-2 of the resamples miss both
+    for y in (rare.astype(float), np.sin(6 * u[:, 0]) + 0.1 * u[:, 1]):
+        xs, ys = u[idx, 0], y[idx]
+        got = rob.rbd_s1(xs, ys, m)
+        ref = np.array([_salib_s1(a, b, m) for a, b in zip(xs, ys)])
+        assert np.array_equal(got, ref)
+        assert got.shape == (300,) and np.array_equal(rob.rbd_s1(xs.T, ys.T, m, axis=0), ref)
+        kw = dict(paired=True, n_resamples=200, confidence_level=0.95, method="percentile")
+        batched = stats.bootstrap((u[:, 0], y), lambda a, b, axis=-1: rob.rbd_s1(a, b, m, axis),
+                                  vectorized=True, rng=np.random.default_rng(2), **kw)
+        one_by_one = stats.bootstrap((u[:, 0], y), lambda a, b: _salib_s1(a, b, m),
+                                     vectorized=False, rng=np.random.default_rng(2), **kw)
+        assert batched.standard_error == one_by_one.standard_error
+    assert (~rare[idx].any(axis=1)).sum() > 10  # constant resamples were among them
+
+
 @pytest.mark.unit
 def test_level_index_of_a_categorical_parameter_with_its_interval():
     rng = np.random.default_rng(4)

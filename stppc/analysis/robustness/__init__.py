@@ -122,6 +122,7 @@ from .statistics import (
     proportion_ci,
     rbd_fast_index,
     rbd_harmonics,
+    rbd_s1,
     sensitivity,
 )
 from .study import (
@@ -190,6 +191,7 @@ __all__ = [
     "proportion_ci",
     "rbd_fast_index",
     "rbd_harmonics",
+    "rbd_s1",
     "refine_claim4",
     "sampling_check",
     "sensitivity",

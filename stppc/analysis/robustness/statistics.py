@@ -32,6 +32,7 @@ __all__ = [
     "proportion_ci",
     "rbd_fast_index",
     "rbd_harmonics",
+    "rbd_s1",
     "sensitivity",
 ]
 
@@ -165,16 +166,26 @@ def rbd_harmonics(n: int, harmonics: int = 10) -> int:
     return max(1, min(int(harmonics), int(n) // 16))
 
 
-def _rbd_s1(x, y, m: int) -> float:
-    """SALib's RBD-FAST first-order index of y on x (its own steps: reorder, spectrum,
-    bias correction); 0 where y does not vary (a bootstrap resample of a rare outcome)."""
-    from SALib.analyze import rbd_fast  # deferred: SALib loads its samplers and plotting
+def rbd_s1(x, y, m: int, axis: int = -1):
+    """SALib's RBD-FAST first-order index of y on x, bias-corrected, along ``axis``, for
+    every other index at once (a bootstrap's resamples in one call): SALib's own steps
+    (:func:`SALib.analyze.rbd_fast.permute_outputs`, ``compute_first_order``, ``unskew_S1``)
+    written over the leading axes, each sample reordered, its periodogram taken and reduced
+    as SALib does for one, so the values equal SALib's sample by sample (tested); 0 where y
+    does not vary (a bootstrap resample of a rare outcome)."""
+    from scipy.signal import periodogram
 
-    y = np.asarray(y, dtype=float)
-    if np.all(y == y[0]):
-        return 0.0
-    s1 = rbd_fast.compute_first_order(rbd_fast.permute_outputs(np.asarray(x), y), m)
-    return float(rbd_fast.unskew_S1(s1, m, y.size))
+    x = np.moveaxis(np.asarray(x, dtype=float), axis, -1)
+    y = np.moveaxis(np.asarray(y, dtype=float), axis, -1)
+    order = np.argsort(x, axis=-1)
+    order = np.concatenate([order[..., ::2], order[..., 1::2][..., ::-1]], axis=-1)
+    _, pxx = periodogram(np.take_along_axis(y, order, axis=-1), axis=-1)
+    n = y.shape[-1]
+    lamb = (2 * m) / n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s1 = np.sum(pxx[..., 1:m + 1], axis=-1) / np.sum(pxx[..., 1:], axis=-1)
+        s1 = s1 - lamb / (1 - lamb) * (1 - s1)
+    return np.where(np.all(y == y[..., :1], axis=-1), 0.0, s1)
 
 
 def rbd_fast_index(X, y, harmonics: int = 10, resamples: int = 200,
@@ -208,8 +219,8 @@ def rbd_fast_index(X, y, harmonics: int = 10, resamples: int = 200,
                               seed=int(seed))  # its S1; its own interval is not used (above)
         out[0] = np.asarray(si["S1"], dtype=float)
         for i in range(d):
-            se = stats.bootstrap((X[:, i], y), lambda a, b: _rbd_s1(a, b, m), paired=True,
-                                 vectorized=False, n_resamples=int(resamples),
+            se = stats.bootstrap((X[:, i], y), lambda a, b, axis=-1: rbd_s1(a, b, m, axis),
+                                 paired=True, vectorized=True, n_resamples=int(resamples),
                                  confidence_level=confidence, method="percentile",
                                  rng=rng).standard_error
             out[1, i], out[2, i] = out[0, i] - _z(confidence) * se, out[0, i] + _z(confidence) * se
