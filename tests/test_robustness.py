@@ -247,7 +247,8 @@ def test_rbd_s1_over_resamples_is_salibs_index_of_each_resample(n):
         ref = np.array([_salib_s1(a, b, m) for a, b in zip(xs, ys)])
         assert np.array_equal(got, ref)
         assert got.shape == (300,) and np.array_equal(rob.rbd_s1(xs.T, ys.T, m, axis=0), ref)
-        kw = dict(paired=True, n_resamples=200, confidence_level=0.95, method="percentile")
+        kw = {"paired": True, "n_resamples": 200, "confidence_level": 0.95,
+              "method": "percentile"}
         batched = stats.bootstrap((u[:, 0], y), lambda a, b, axis=-1: rob.rbd_s1(a, b, m, axis),
                                   vectorized=True, rng=np.random.default_rng(2), **kw)
         one_by_one = stats.bootstrap((u[:, 0], y), lambda a, b: _salib_s1(a, b, m),
