@@ -56,6 +56,20 @@ def test_growth_ratio():
     assert metrics.growth_ratio(t, np.where(t > 6, np.nan, 0.0)) == math.inf
 
 
+@pytest.mark.parametrize("n_samples", [1, 2, 101])
+def test_growth_ratios_are_growth_ratio_column_by_column(n_samples):
+    """Every case of :func:`growth_ratio` in one array: decaying, growing, zero throughout,
+    zero in the first half only, non-finite, random; equal to the last bit."""
+    t = np.linspace(0, 10, n_samples)
+    rng = np.random.default_rng(0)
+    cols = [np.exp(-t), t, np.zeros_like(t), np.where(t > 6, 1.0, 0.0),
+            np.where(t > 6, np.nan, 0.0), np.where(t < 1, -np.inf, 1.0),
+            rng.normal(size=t.size), -rng.random(t.size)]
+    got = metrics.growth_ratios(t, np.stack(cols, axis=-1))
+    ref = np.array([metrics.growth_ratio(t, c) for c in cols])
+    np.testing.assert_array_equal(got, ref)
+
+
 def test_settling_violation_and_tracking_metrics():
     zeta = 0.5 * np.exp(-T)  # |zeta| <= 0.05 from t = ln 10 = 2.3026 s
     zeta[T >= 3.0] = 0.0
@@ -186,3 +200,20 @@ def test_every_metric_has_a_meaning_and_its_unit_in_the_glossary():
     assert glossary.describe("obs_nrmse_2") != glossary.describe("obs_nrmse_1")
     assert "d_2" in glossary.describe("obs_nrmse_2")
     assert glossary.describe("no_such_metric") == "no_such_metric"
+
+
+def test_view_of_a_run_is_the_view_of_its_metrics_table():
+    """:meth:`metrics.View.of` looks up the same values as a view of :func:`metrics.compute`'s
+    table, on a completed run and on one stopped at its barrier."""
+    from stppc.config.scenario import build_problem
+    from stppc.engine.simulate import run_rk4
+    from tests.conftest import compose_plain
+
+    for over in (["solver.t_end=2"], ["solver.t_end=2", "aux=off"]):
+        cfg = compose_plain(over)
+        res = run_rk4(build_problem(cfg), progress=False)[0]
+        fast, slow = (metrics.View.of(res, cfg, "r"),
+                      metrics.View(metrics.compute(res, cfg, run="r"), "r"))
+        assert fast.n_agents == slow.n_agents == 3
+        assert fast._v.keys() == slow._v.keys() and len(fast._v) > 50
+        np.testing.assert_array_equal(list(fast._v.values()), list(slow._v.values()))

@@ -48,6 +48,7 @@ __all__ = [
     "episodes",
     "first_time_staying",
     "growth_ratio",
+    "growth_ratios",
     "units",
     "worst_over_agents",
 ]
@@ -110,6 +111,21 @@ def growth_ratio(t: np.ndarray, x: np.ndarray) -> float:
     return second / first
 
 
+def growth_ratios(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """:func:`growth_ratio` of each column of ``x`` (samples, K) at once: the same values,
+    column by column (tested)."""
+    x = np.asarray(x, dtype=float)
+    if t.size < 2:
+        return np.full(x.shape[1], math.nan)
+    half = t <= 0.5 * (t[0] + t[-1])
+    ax = np.abs(x)
+    first = ax[half].max(axis=0) if half.any() else np.zeros(x.shape[1])
+    second = ax[~half].max(axis=0) if (~half).any() else np.zeros(x.shape[1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(first == 0.0, np.where(second == 0.0, 1.0, math.inf), second / first)
+    return np.where(np.all(np.isfinite(x), axis=0), out, math.inf)
+
+
 def _max(x) -> float:
     return float(np.max(x)) if x.size else math.nan
 
@@ -158,6 +174,12 @@ def compute(result: Result, cfg: dict, run: str, variant: str = "paper",
     DataFrame
         Tidy metrics, columns :data:`COLUMNS`.
     """
+    return _rows(result, cfg, run, variant, controller).frame()
+
+
+def _rows(result: Result, cfg: dict, run: str, variant: str = "paper",
+          controller: str | None = None) -> _Rows:
+    """The rows of :func:`compute`, before they become a table."""
     ctl = cfg["controller"]
     controller = controller or ctl["name"]
     t_a, t_b, f_inf = float(ctl["T_a"]), float(ctl["T_b"]), float(ctl["F_inf"])
@@ -179,7 +201,7 @@ def compute(result: Result, cfg: dict, run: str, variant: str = "paper",
     rows.add(0, "completed", float(result.status == "ok" and t.size > 0
                                    and t[-1] >= t_end - 0.5 * dt_s), "1")
     if t.size == 0:
-        return rows.frame()
+        return rows
 
     ch = result.channel
     zeta, lower, upper = ch("zeta"), ch("lower"), ch("upper")
@@ -258,11 +280,10 @@ def compute(result: Result, cfg: dict, run: str, variant: str = "paper",
 
         # boundedness
         rows.add(a, "growth_ratio_aux", growth_ratio(t, aux[:, i]), "1")
-        rows.add(a, "growth_ratio_signals",
-                 max(growth_ratio(t, signals[:, i, k]) for k in range(signals.shape[2])), "1")
+        rows.add(a, "growth_ratio_signals", np.max(growth_ratios(t, signals[:, i])), "1")
         rows.add(a, "nonfinite_samples",
                  np.count_nonzero(~np.all(np.isfinite(signals[:, i]), axis=-1)), "count")
-    return rows.frame()
+    return rows
 
 
 #: Per-follower metrics for which the smallest value is the worst.
@@ -310,6 +331,17 @@ class View:
         self.run = run
         self._v = {(int(a), m): float(x) for a, m, x in zip(d["agent"], d["metric"], d["value"])}
         self.n_agents = int(d["agent"].max())
+
+    @classmethod
+    def of(cls, result: Result, cfg: dict, run: str) -> View:
+        """The view of :func:`compute`'s metrics of one run, without building the table
+        (a sweep looks up a few metrics of thousands of runs): the same values."""
+        view = cls.__new__(cls)
+        view.run = run
+        rows = _rows(result, cfg, run).rows
+        view._v = {(int(r[3]), r[4]): float(r[5]) for r in rows}
+        view.n_agents = max(int(r[3]) for r in rows)
+        return view
 
     def __call__(self, metric: str, agent: int = 0, default=math.nan) -> float:
         return self._v.get((agent, metric), default)

@@ -196,7 +196,7 @@ def _outcome(result, cfg: dict, run: str) -> dict:
     """Outcomes of one run (:func:`stppc.analysis.robustness.design_outcome`), the worst
     follower's bound half-width after T_a and RMS of zeta after T_b."""
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run: its values overflow
-        view = metrics.View(metrics.compute(result, cfg, run=run), run)
+        view = metrics.View.of(result, cfg, run)
     out = design_outcome(view, cfg["controller"])
     out["halfwidth"] = view.worst("max_bound_halfwidth_after_T_a")
     out["rms_zeta"] = math.nan

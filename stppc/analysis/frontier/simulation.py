@@ -71,7 +71,7 @@ def point_rows(fp: FrontierPoint, runs: dict, params, grid: int) -> list[dict]:
         common[p.name] = p.label(v) if p.categorical else float(v)
     rows = []
     for label, (res, cfg) in runs.items():
-        view = metrics.View(metrics.compute(res, cfg, run=label), label)
+        view = metrics.View.of(res, cfg, label)
         rows.append({**common, "controller": label, "status": res.status,
                      "event_time": math.nan if res.event_time is None else res.event_time,
                      **design_outcome(view, cfg["controller"]),

@@ -99,7 +99,7 @@ def _design_rows(point: Point, res: dict, views: dict) -> list[dict]:
 
 
 def _view(result, cfg, run):
-    return metrics.View(metrics.compute(result, cfg, run=run), run)
+    return metrics.View.of(result, cfg, run)
 
 
 def claim_outcomes(views: dict, ctl: dict, th: claimsmod.Thresholds, t_end: float,
