@@ -24,6 +24,20 @@ def test_no_pin():
         graph.from_edges(2, [(2, 1, 1.0), (1, 2, 1.0)], [0, 0])
 
 
+def test_a_graph_checked_before_does_not_let_another_through():
+    """validate remembers the graphs it passed, by their arrays: the same graph again passes,
+    one that differs in a weight, an edge or a pin is checked afresh (and refused if bad)."""
+    edges = [(2, 1, 1.0), (3, 2, 1.0)]
+    graph.from_edges(3, edges, [1, 0, 1])
+    graph.from_edges(3, edges, [1, 0, 1])  # remembered
+    with pytest.raises(graph.GraphError, match="no follower receives the leader"):
+        graph.from_edges(3, edges, [0, 0, 0])
+    with pytest.raises(graph.GraphError, match="cannot be reached"):
+        graph.from_edges(3, [(2, 1, 1.0)], [1, 0, 0])
+    with pytest.raises(graph.GraphError, match="cannot be reached"):
+        graph.from_edges(3, [(2, 1, 1.0), (1, 3, 1.0)], [1, 0, 0])
+
+
 @pytest.mark.parametrize("edge,msg", [((1, 1, 1.0), "self-loop"), ((2, 1, -1.0), "weight"),
                                       ((4, 1, 1.0), "out of"), ((2, 1, 0.0), "weight")])
 def test_bad_edges(edge, msg):

@@ -3,6 +3,7 @@ kernel or with the ``solve_ivp`` reference path, and tidy the result into a tabl
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -66,11 +67,21 @@ class Result:
 
     def channel(self, name: str) -> np.ndarray:
         """(n_samples, N) array of one channel."""
-        return self.obs[:, :, self.channels.index(name)]
+        where = _channel_index(self.order)
+        if name not in where:
+            raise ValueError(f"no output channel {name!r} (order {self.order}: "
+                             f"{', '.join(where)})")
+        return self.obs[:, :, where[name]]
 
     def summary(self) -> dict:
         return {"status": self.status, "event_time": self.event_time,
                 "event_agent": self.event_agent, "n_samples": int(self.t.size)}
+
+
+@functools.cache
+def _channel_index(order: int) -> dict[str, int]:
+    """Channel name -> index in the output of a system of order ``order``."""
+    return {name: k for k, name in enumerate(channel_names(order))}
 
 
 def _steps(problem: Problem):

@@ -177,9 +177,26 @@ def has_spanning_tree_from_leader(graph: Graph) -> bool:
     return reached.size == n + 1
 
 
+#: Graphs :func:`validate` has passed, by their arrays (a sweep builds the same topology for
+#: thousands of runs; the check is a pure function of A and B).
+_VALID: dict[tuple, bool] = {}
+
+
 def validate(graph: Graph, key="topology") -> None:
     """Check Lemma 1: a directed spanning tree rooted at the leader exists and L + B is
     invertible. Raises :class:`GraphError` naming ``key``."""
+    a = graph.adjacency.tocsr()
+    seen = (a.shape, a.indptr.tobytes(), a.indices.tobytes(), a.data.tobytes(),
+            np.asarray(graph.pins, dtype=float).tobytes())
+    if seen in _VALID:
+        return
+    _check(graph, key)
+    if len(_VALID) >= 256:  # a sweep over generated topologies: keep the cache small
+        _VALID.clear()
+    _VALID[seen] = True
+
+
+def _check(graph: Graph, key: str) -> None:
     if not np.any(graph.pins > 0):
         raise GraphError(f"{key}.pins: no follower receives the leader (all b_i = 0): {list(graph.pins)}")
     if not has_spanning_tree_from_leader(graph):
