@@ -10,7 +10,7 @@ import warnings
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from scipy import signal, stats
 
 from .. import claims as claimsmod
 from .sampling import Parameter
@@ -173,13 +173,11 @@ def rbd_s1(x, y, m: int, axis: int = -1):
     written over the leading axes, each sample reordered, its periodogram taken and reduced
     as SALib does for one, so the values equal SALib's sample by sample (tested); 0 where y
     does not vary (a bootstrap resample of a rare outcome)."""
-    from scipy.signal import periodogram
-
     x = np.moveaxis(np.asarray(x, dtype=float), axis, -1)
     y = np.moveaxis(np.asarray(y, dtype=float), axis, -1)
     order = np.argsort(x, axis=-1)
     order = np.concatenate([order[..., ::2], order[..., 1::2][..., ::-1]], axis=-1)
-    _, pxx = periodogram(np.take_along_axis(y, order, axis=-1), axis=-1)
+    _, pxx = signal.periodogram(np.take_along_axis(y, order, axis=-1), axis=-1)
     n = y.shape[-1]
     lamb = (2 * m) / n
     with np.errstate(divide="ignore", invalid="ignore"):
