@@ -162,9 +162,15 @@ KERNEL_OPTIONS = {"cache": True, "error_model": "numpy"}
 
 
 def _inline(part):
-    """The part module's own function, compiled from its Python source for inlining into the
-    kernel (same code, one definition; only the compilation options differ)."""
-    return njit(inline="always", **KERNEL_OPTIONS)(part.py_func)
+    """The part module's own function, compiled from its Python source for a call from the
+    kernel (same code, one definition; only the compilation options differ), left to LLVM's
+    inliner. Not numba's ``inline="always"``: that copies each function's numba IR into every
+    call site and types the kernel again with it, which took half of a kernel variant's
+    compile time (105 s against 56 s for the order-2 serial kernel); the results are
+    bit-identical and the paper run 2-3 % slower (alternated in one process). Not cached on
+    its own: the kernels that call it are, and a second cached copy of the part module's
+    dispatcher (under its own ``error_model``) would share that one's cache index."""
+    return njit(error_model="numpy")(part.py_func)
 
 
 auxiliary_rate = _inline(auxiliary.auxiliary_rate)
