@@ -91,6 +91,16 @@ def test_empty_catalog_has_the_base_columns(tmp_path):
     assert io.read_parquet(tmp_path / "catalog.parquet").columns.tolist() == catalog.BASE_COLUMNS
 
 
+def test_a_root_that_is_not_there_is_refused_and_writes_nothing(tmp_path, capsys):
+    """``--root`` naming no directory (a typo) stops with one line and exit 2 instead of
+    writing an empty catalog."""
+    out = tmp_path / "catalog.parquet"
+    assert catalog.main(["--root", str(tmp_path / "nosuch"), "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == f"error: --root {tmp_path / 'nosuch'}: no such directory"
+    assert not out.exists()
+
+
 def test_singularity_job_and_override_columns_in_job_order(cfg, tmp_path):
     sweep = tmp_path / "sweep"
     for k in (6, 7, 9, 10, 0):  # job 7 starts before job 6, job 10 after job 9

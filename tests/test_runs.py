@@ -262,6 +262,20 @@ def test_list_writes_nothing_unless_saved(three_runs, tmp_path, monkeypatch, cap
     assert len(io.read_parquet(tmp_path / "c.parquet")) == 2
 
 
+def test_a_root_that_is_not_there_is_an_error_not_an_empty_store(three_runs, tmp_path,
+                                                                 monkeypatch, capsys):
+    """A ``--root`` the user names must exist (a typo would list "0 run(s)" and exit 0); the
+    default roots may be missing, as on a fresh checkout."""
+    root, _ = three_runs
+    for argv in (["list", "--root", str(tmp_path / "nosuch")],
+                 ["list", "--root", str(root), "--root", str(tmp_path / "nosuch")]):
+        assert runs.main(argv) == runs.EXIT_NOT_FOUND
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line == f"error: --root {tmp_path / 'nosuch'}: no such directory"
+    monkeypatch.chdir(tmp_path)  # no results/, multirun/ or outputs/ here
+    assert runs.main(["list"]) == 0 and "0 run(s)" in capsys.readouterr().out
+
+
 def test_sweep_command_of_the_catalog_doc_prints_its_table(cfg, tmp_path, monkeypatch,
                                                            capsys):
     """docs/CATALOG.md shows one command and its output for a sweep; the same command on a

@@ -452,6 +452,10 @@ def main(argv=None) -> int:
                     + ", ".join(DEFAULT_ROOTS) + ")")
     ap.add_argument("--out", default=str(CATALOG_PATH), help="catalog path (default: %(default)s)")
     args = ap.parse_args(argv)
+    for root in args.root or ():  # a root the user named (the default ones may not exist yet)
+        if not Path(root).is_dir():
+            print(f"error: --root {root}: no such directory", file=sys.stderr)
+            return 2
     out = Path(args.out)
     if out.is_dir():
         print(f"error: --out {args.out}: is a directory; a catalog file is needed",
