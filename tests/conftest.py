@@ -70,6 +70,8 @@ KERNEL_VARIANTS = (
     ("rk4_chunk", 3, "run_rk4(prob, parallel=True, progress=False)"),
     ("rk4_chunk_serial", 3, "run_rk4(prob, parallel=False, progress=False)"),
     ("rhs_flat", 2, "run_solve_ivp(prob)"),
+    # the textbook RK4 the fused kernel is checked against (tests/test_engine_kernel.py)
+    ("textbook_rk4", 2, "reference_run(prob)"),
 )
 
 
@@ -83,8 +85,10 @@ def _variant_call(call: str, prob) -> None:
         run_rk4(prob, parallel="parallel=True" in call, progress=False)
 _PRECOMPILE = """\
 import json, sys
+sys.path.insert(0, {root!r})  # the tests package, for the textbook reference
 from stppc.config.scenario import build_problem
 from stppc.engine.simulate import run_rk4, run_solve_ivp
+from tests.test_engine_kernel import reference_run
 with open(sys.argv[1]) as fh:
     prob = build_problem(json.load(fh))
 {call}
@@ -116,8 +120,9 @@ def load_kernels() -> None:
             return
         from stppc.config.scenario import build_problem
 
-        for _name, order, call in KERNEL_VARIANTS:
-            _variant_call(call, build_problem(variant_config(order)))
+        for name, order, call in KERNEL_VARIANTS:
+            if name != "textbook_rk4":  # run in the test process only, never in a child
+                _variant_call(call, build_problem(variant_config(order)))
         _LOADED.add(os.getpid())
 
 
@@ -148,7 +153,8 @@ def precompile_kernels(tmp_dir: Path) -> list[str]:
         cfg_file = tmp_dir / f"precompile-{name}-{order}.json"
         cfg_file.write_text(json.dumps(variant_config(order)))
         script = tmp_dir / f"precompile-{name}-{order}.py"
-        script.write_text(_PRECOMPILE.format(call=call))
+        script.write_text(_PRECOMPILE.format(call=call,
+                                             root=str(Path(__file__).resolve().parent.parent)))
         err = open(tmp_dir / f"precompile-{name}-{order}.err", "w+")  # noqa: SIM115 (open while it runs)
         procs.append((f"{name}(n={order})", err, subprocess.Popen(
             [sys.executable, str(script), str(cfg_file)], env={**os.environ,

@@ -32,7 +32,7 @@ from stppc.designs import REGISTRY, awbs, funnel, lcppc
 from stppc.designs.base import Design
 from stppc.engine import layout
 from stppc.engine.kernel import initial_state, observe_flat, rhs_flat
-from stppc.engine.layout import A_F0, DESIGNS, channel_names, n_channels, n_states
+from stppc.engine.layout import A_F0, DESIGNS, channel_names, n_states
 from stppc.engine.simulate import run_rk4, run_solve_ivp
 from stppc.errors import ConfigError
 from stppc.stages.simulate import simulate_stage
@@ -198,7 +198,7 @@ def test_saturated_paper_run_records_its_status(design, tmp_path):
 def test_fused_kernel_equals_textbook_rk4(overrides, per_agent):
     """The fused RK4 kernel of a design is the textbook RK4 over the public right-hand side,
     bit for bit (tests/test_engine_kernel.py, for the designs added since)."""
-    from test_engine_kernel import textbook_rk4
+    from test_engine_kernel import reference_run
 
     cfg = compose_plain(overrides)
     cfg["solver"].update(t_end=3.0, sample_dt=2e-3)
@@ -206,11 +206,7 @@ def test_fused_kernel_equals_textbook_rk4(overrides, per_agent):
     if per_agent:  # rho_1 (funnel: F) of agent 2 differs: evaluated per agent, not shared
         p.agent[0, 1, A_F0] = 4.5
     res = run_rk4(p, parallel=False)[0]
-    n_steps = round(p.t_end / p.dt)
-    stride = round(p.sample_dt / p.dt)
-    out = np.zeros((n_steps // stride + 1, p.n_agents, n_channels(p.order)))
-    ns, t_stop = textbook_rk4(initial_state(*p.args(0), 0.0), p.dt, n_steps, stride,
-                              *p.args(0), out)
+    ns, t_stop, out = reference_run(p)
     assert res.obs.shape[0] == ns
     np.testing.assert_array_equal(res.obs, out[:ns])
     assert res.event_time == t_stop if res.status == "singular" else np.isnan(t_stop)

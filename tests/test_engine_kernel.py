@@ -62,6 +62,17 @@ def textbook_rk4(X0, dt, n_steps, stride, gains, agent, scen, flags, dist, indpt
     return ns, np.nan
 
 
+def reference_run(p):
+    """:func:`textbook_rk4` of member 0 of the problem ``p`` over its horizon: (samples, the
+    time it stopped at or NaN, the output array)."""
+    n_steps = round(p.t_end / p.dt)
+    stride = round(p.sample_dt / p.dt)
+    out = np.zeros((n_steps // stride + 1, p.n_agents, n_channels(p.order)))
+    ns, t_stop = textbook_rk4(initial_state(*p.args(0), 0.0), p.dt, n_steps, stride,
+                              *p.args(0), out)
+    return ns, t_stop, out
+
+
 def _variant(cfg, name):
     c = copy.deepcopy(cfg)
     c["solver"].update(t_end=3.0, sample_dt=2e-3)
@@ -87,11 +98,7 @@ def test_kernel_equals_textbook_rk4(cfg, name):
     if name == "per_agent_terms":
         p.agent[0, 1, A_F0] = 4.5  # F(t) of agent 2 differs: evaluated per agent
     res = run_rk4(p, parallel=False)[0]
-    n_steps = round(p.t_end / p.dt)
-    stride = round(p.sample_dt / p.dt)
-    out = np.zeros((n_steps // stride + 1, p.n_agents, n_channels(p.order)))
-    X0 = initial_state(*p.args(0), 0.0)
-    ns, t_stop = textbook_rk4(X0, p.dt, n_steps, stride, *p.args(0), out)
+    ns, t_stop, out = reference_run(p)
     assert res.obs.shape[0] == ns
     np.testing.assert_array_equal(res.obs, out[:ns])
     if res.status == "singular":
