@@ -233,6 +233,7 @@ def test_bad_input_is_one_line_and_writes_nothing(three_runs, tmp_path, capsys, 
         one_line(rc, err, mlflow_export.INSTALL_HINT)
     assert not store_dir.exists()
     # no runs at all: nothing to create
+    (tmp_path / "empty").mkdir()
     rc, out, _ = _export(capsys, tmp_path / "empty", store_dir)
     assert rc == 0 and "no runs" in out and not store_dir.exists()
 
