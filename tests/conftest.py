@@ -60,38 +60,44 @@ def cfg(paper_cfg):
 
 # --------------------------------------------------------------------------- compile once
 
-#: The compiled kernel variants the suite runs: (name, system order, how to compile it).
-#: numba compiles on one core, and each variant takes tens of seconds cold; compiled here, in
-#: parallel processes, before the test workers start, no worker waits on another's compile
-#: and no two workers compile the same kernel.
+#: The compiled kernel variants the suite runs: (name, system order, how it runs: a key of
+#: :func:`run_variant`). numba compiles on one core, and each variant takes tens of seconds
+#: cold; compiled here, in parallel processes, before the test workers start, no worker waits
+#: on another's compile and no two workers compile the same kernel.
 KERNEL_VARIANTS = (
-    ("rk4_chunk", 2, "run_rk4(prob, parallel=True, progress=False)"),
-    ("rk4_chunk_serial", 2, "run_rk4(prob, parallel=False, progress=False)"),
-    ("rk4_chunk", 3, "run_rk4(prob, parallel=True, progress=False)"),
-    ("rk4_chunk_serial", 3, "run_rk4(prob, parallel=False, progress=False)"),
-    ("rhs_flat", 2, "run_solve_ivp(prob)"),
+    ("rk4_chunk", 2, "parallel"),
+    ("rk4_chunk_serial", 2, "serial"),
+    ("rk4_chunk", 3, "parallel"),
+    ("rk4_chunk_serial", 3, "serial"),
+    ("rhs_flat", 2, "solve_ivp"),
     # the textbook RK4 the fused kernel is checked against (tests/test_engine_kernel.py)
-    ("textbook_rk4", 2, "reference_run(prob)"),
+    ("textbook_rk4", 2, "reference"),
 )
 
 
-def _variant_call(call: str, prob) -> None:
-    """Run one call of :data:`KERNEL_VARIANTS` on ``prob`` in this process."""
+def run_variant(how: str, prob) -> None:
+    """Run ``prob`` the way ``how`` (:data:`KERNEL_VARIANTS`) says, in this process: what
+    compiles, or loads, that variant."""
     from stppc.engine.simulate import run_rk4, run_solve_ivp
 
-    if call.startswith("run_solve_ivp"):
+    if how == "solve_ivp":
         run_solve_ivp(prob)
+    elif how == "reference":
+        from tests.test_engine_kernel import reference_run
+
+        reference_run(prob)
     else:
-        run_rk4(prob, parallel="parallel=True" in call, progress=False)
+        run_rk4(prob, parallel=how == "parallel", progress=False)
+
+
+#: A precompile process: the variant ``sys.argv[2]`` on the config in the file ``sys.argv[1]``.
 _PRECOMPILE = """\
 import json, sys
-sys.path.insert(0, {root!r})  # the tests package, for the textbook reference
+sys.path.insert(0, {root!r})  # the tests package
 from stppc.config.scenario import build_problem
-from stppc.engine.simulate import run_rk4, run_solve_ivp
-from tests.test_engine_kernel import reference_run
+from tests.conftest import run_variant
 with open(sys.argv[1]) as fh:
-    prob = build_problem(json.load(fh))
-{call}
+    run_variant(sys.argv[2], build_problem(json.load(fh)))
 """
 
 
@@ -120,9 +126,9 @@ def load_kernels() -> None:
             return
         from stppc.config.scenario import build_problem
 
-        for name, order, call in KERNEL_VARIANTS:
-            if name != "textbook_rk4":  # run in the test process only, never in a child
-                _variant_call(call, build_problem(variant_config(order)))
+        for _name, order, how in KERNEL_VARIANTS:
+            if how != "reference":  # run in the test process only, never in a child
+                run_variant(how, build_problem(variant_config(order)))
         _LOADED.add(os.getpid())
 
 
@@ -147,17 +153,16 @@ def precompile_kernels(tmp_dir: Path) -> list[str]:
     if not numba.config.CACHE_DIR:
         return []
     procs, done = [], []
-    for name, order, call in KERNEL_VARIANTS:
+    script = tmp_dir / "precompile.py"
+    script.write_text(_PRECOMPILE.format(root=str(Path(__file__).resolve().parent.parent)))
+    for name, order, how in KERNEL_VARIANTS:
         if _variant_cached(cache, name, order):
             continue
         cfg_file = tmp_dir / f"precompile-{name}-{order}.json"
         cfg_file.write_text(json.dumps(variant_config(order)))
-        script = tmp_dir / f"precompile-{name}-{order}.py"
-        script.write_text(_PRECOMPILE.format(call=call,
-                                             root=str(Path(__file__).resolve().parent.parent)))
         err = open(tmp_dir / f"precompile-{name}-{order}.err", "w+")  # noqa: SIM115 (open while it runs)
         procs.append((f"{name}(n={order})", err, subprocess.Popen(
-            [sys.executable, str(script), str(cfg_file)], env={**os.environ,
+            [sys.executable, str(script), str(cfg_file), how], env={**os.environ,
              "STPPC_PROGRESS": "0"}, stdout=subprocess.DEVNULL, stderr=err)))
     for what, err, p in procs:
         if p.wait() == 0:

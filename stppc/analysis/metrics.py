@@ -101,19 +101,13 @@ def growth_ratio(t: np.ndarray, x: np.ndarray) -> float:
     a non-finite one."""
     if t.size < 2:
         return math.nan
-    if not np.all(np.isfinite(x)):
-        return math.inf
-    half = t <= 0.5 * (t[0] + t[-1])
-    first = float(np.max(np.abs(x[half]))) if half.any() else 0.0
-    second = float(np.max(np.abs(x[~half]))) if (~half).any() else 0.0
-    if first == 0.0:
-        return 1.0 if second == 0.0 else math.inf
-    return second / first
+    x = np.abs(np.asarray(x, dtype=float)).reshape(len(x), -1)
+    # one column, the largest |x| of each sample (NaN where any is): the sups over all of x
+    return float(growth_ratios(t, x.max(axis=1, keepdims=True))[0])
 
 
 def growth_ratios(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """:func:`growth_ratio` of each column of ``x`` (samples, K) at once: the same values,
-    column by column (tested)."""
+    """:func:`growth_ratio` of each column of ``x`` (samples, K) at once."""
     x = np.asarray(x, dtype=float)
     if t.size < 2:
         return np.full(x.shape[1], math.nan)
@@ -328,20 +322,21 @@ class View:
         d = metrics[metrics["run"] == run]
         if d.empty:
             raise KeyError(f"no metrics for run {run!r}")
-        self.run = run
-        self._v = {(int(a), m): float(x) for a, m, x in zip(d["agent"], d["metric"], d["value"])}
-        self.n_agents = int(d["agent"].max())
+        self._fill(run, zip(d["agent"], d["metric"], d["value"]))
 
     @classmethod
     def of(cls, result: Result, cfg: dict, run: str) -> View:
         """The view of :func:`compute`'s metrics of one run, without building the table
         (a sweep looks up a few metrics of thousands of runs): the same values."""
         view = cls.__new__(cls)
-        view.run = run
-        rows = _rows(result, cfg, run).rows
-        view._v = {(int(r[3]), r[4]): float(r[5]) for r in rows}
-        view.n_agents = max(int(r[3]) for r in rows)
+        view._fill(run, (r[3:6] for r in _rows(result, cfg, run).rows))
         return view
+
+    def _fill(self, run: str, triples) -> None:
+        """Set the look-up from (agent, metric, value) triples."""
+        self.run = run
+        self._v = {(int(a), m): float(x) for a, m, x in triples}
+        self.n_agents = max(a for a, _ in self._v)
 
     def __call__(self, metric: str, agent: int = 0, default=math.nan) -> float:
         return self._v.get((agent, metric), default)

@@ -51,6 +51,7 @@ __all__ = [
     "legacy",
     "load",
     "main",
+    "missing_root",
     "order",
     "override_items",
     "record_dirs",
@@ -444,6 +445,16 @@ def load(path=CATALOG_PATH) -> pd.DataFrame:
     return upgrade(df)
 
 
+def missing_root(roots) -> str | None:
+    """The message for the first of ``roots`` (given by the user: ``--root``) that is not a
+    directory, which would otherwise read as an empty store; None when all are. The default
+    roots are not checked: a fresh checkout has none of them."""
+    for root in roots or ():
+        if not Path(root).is_dir():
+            return f"--root {root}: no such directory"
+    return None
+
+
 def main(argv=None) -> int:
     """``python -m stppc.store.catalog``: rebuild the run catalog; the exit status."""
     ap = argparse.ArgumentParser(prog="python -m stppc.store.catalog", description=__doc__.split(
@@ -452,10 +463,9 @@ def main(argv=None) -> int:
                     + ", ".join(DEFAULT_ROOTS) + ")")
     ap.add_argument("--out", default=str(CATALOG_PATH), help="catalog path (default: %(default)s)")
     args = ap.parse_args(argv)
-    for root in args.root or ():  # a root the user named (the default ones may not exist yet)
-        if not Path(root).is_dir():
-            print(f"error: --root {root}: no such directory", file=sys.stderr)
-            return 2
+    if msg := missing_root(args.root):
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     if out.is_dir():
         print(f"error: --out {args.out}: is a directory; a catalog file is needed",

@@ -136,9 +136,8 @@ def load_catalog(roots=None, path=None, save: bool = False) -> pd.DataFrame:
     ``results/catalog.parquet``, only for the default roots: a catalog of some directories
     must not replace it). An existing catalog at that path still saves rereading the
     trajectories of old records."""
-    for root in roots or ():  # a root the user named (the default ones may not exist yet)
-        if not Path(root).is_dir():
-            raise RunNotFound(f"--root {root}: no such directory")
+    if msg := catalog.missing_root(roots):
+        raise RunNotFound(msg)
     default = catalog.CATALOG_PATH if not roots else None
     target = Path(path) if path else default
     if save and target is None:
