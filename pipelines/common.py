@@ -851,11 +851,14 @@ def _resource_tracker(pid: int) -> bool:
         return False
 
 
-def end_children(grace_s: float = CHILD_GRACE_S) -> list[int]:
+def end_children(grace_s: float = CHILD_GRACE_S, roots=()) -> list[int]:
     """End every descendant of this process: SIGTERM to all (taken as one snapshot first,
     so that a worker of a child that ends first is not missed), up to ``grace_s`` seconds to
-    end (the stage processes among them remove their staging), then SIGKILL. Returns the
-    pids that had to be killed."""
+    end (the stage processes among them remove their staging), then SIGKILL; the staging
+    that the ended ones left for the runs under ``roots`` (one killed before its stop handler
+    ran, here or by its own pool) is removed once they are gone
+    (:func:`stppc.store.commit.discard_staging_of`). Returns the pids that had to be
+    killed."""
     kids = [p for p in descendants() if not _resource_tracker(p)]
     for pid in kids:
         try:
@@ -871,7 +874,24 @@ def end_children(grace_s: float = CHILD_GRACE_S) -> list[int]:
             os.kill(pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
+    if roots:
+        # gone before their staging is removed: a dying writer must not recreate a file in it
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and any(process_running(p) for p in killed):
+            time.sleep(0.02)
+        # every child that is gone (killed here, or by its own pool when the signal reached
+        # the whole group), not only those killed here; a child that ended well left none
+        store.discard_staging_of([p for p in kids if not process_running(p)], roots)
     return killed
+
+
+def _written_roots() -> list[Path]:
+    """The directories this process's stage writes into: its target, the sweep directory
+    of the multirun it drives."""
+    roots = [t for _, t, _ in _WRITING if t is not None]
+    if _ACTIVE_SWEEP:
+        roots.append(Path(str(_ACTIVE_SWEEP[1].hydra.sweep.dir)).absolute())
+    return roots
 
 
 def _on_signal(signum, frame) -> None:
@@ -881,7 +901,7 @@ def _on_signal(signum, frame) -> None:
     # the staging first: the stage may not come back soon from where the signal found it
     # (numba loading a kernel) and be killed before its own cleanup runs
     store.discard_open_staging()
-    end_children()
+    end_children(roots=_written_roots())
     raise Interrupted(signum)
 
 

@@ -268,6 +268,44 @@ def test_joblib_sweep_interrupted_ends_every_worker(tmp_path, sig, group):
     _no_staging(sweep)
 
 
+def test_a_worker_killed_after_its_grace_leaves_no_staging(tmp_path):
+    """A sweep worker that does not end within its grace (its stop handler cannot run: here
+    it ignores SIGTERM; in a sweep, a worker inside numba's loading of a kernel) is killed,
+    and the driver removes the staging it had open; a live writer's staging stays."""
+    from pipelines import common
+
+    job = tmp_path / "sweep" / "0"
+    job.parent.mkdir()
+    ready = tmp_path / "ready"
+    pid = os.fork()
+    if pid == 0:  # the stuck worker
+        try:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            store.Staging(job, None)
+            ready.touch()
+            time.sleep(60)
+        finally:
+            os._exit(0)
+    try:
+        deadline = time.monotonic() + 30
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [p.name for p in store.sidecar(job).iterdir()
+                if p.name.startswith(f"{store.STAGING_PREFIX}{store.host_name()}~{pid}~")]
+        live = store.Staging(job, None)  # this process's own, open
+        assert common.end_children(grace_s=0.2, roots=[job.parent]) == [pid]
+        os.waitpid(pid, 0)
+        left = [p for p in store.sidecar(job).iterdir() if p.name.startswith(store.STAGING_PREFIX)]
+        assert left == [live.dir]
+        live.discard()
+    finally:
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+
+
 @pytest.mark.timeout(500)
 def test_ablate_driver_sigterm_ends_its_sweeps_and_workers(tmp_path):
     target = tmp_path / "ablate"

@@ -101,6 +101,7 @@ __all__ = [
     "config_hash",
     "damage_text",
     "discard_open_staging",
+    "discard_staging_of",
     "file_sha256",
     "forget_digests",
     "frontier_run",
@@ -763,6 +764,36 @@ def discard_open_staging() -> list[Path]:
             shutil.rmtree(d, ignore_errors=True)
             _OPEN.pop(d, None)
             gone.append(d)
+    return gone
+
+
+def discard_staging_of(pids, roots) -> list[Path]:
+    """Remove the staging directories that the processes ``pids`` of this host created for
+    the runs under ``roots`` (each root's own sidecar and every sidecar inside the root):
+    for a parent that had to kill its children (a sweep's workers) with SIGKILL, because
+    their own stop handler (:func:`discard_open_staging`) did not run in time. Only the dead
+    writers' directories go (the pid is in the name); a commit they cut short is left to
+    :func:`recover`. Returns the directories removed."""
+    heads = tuple(f"{STAGING_PREFIX}{host_name()}~{int(pid)}~" for pid in pids)
+    if not heads:
+        return []
+    sides = []
+    for root in (Path(r).absolute() for r in roots):
+        sides.append(sidecar(root))
+        for dirpath, dirnames, _ in os.walk(root):
+            found = [d for d in dirnames if d.startswith(".") and d.endswith(SIDECAR_SUFFIX)]
+            sides += [Path(dirpath) / d for d in found]
+            dirnames[:] = [d for d in dirnames if d not in found]  # runs, not their sidecars
+    gone = []
+    for side in dict.fromkeys(sides):
+        try:
+            entries = list(side.iterdir())
+        except OSError:
+            continue
+        for p in entries:
+            if p.name.startswith(heads):
+                shutil.rmtree(p, ignore_errors=True)
+                gone.append(p)
     return gone
 
 
