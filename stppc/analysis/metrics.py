@@ -29,11 +29,13 @@ every metric computed here has its entry).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
-from ..engine.simulate import Result
+if TYPE_CHECKING:  # annotations only: readers of tables (the report's kernel) need no numba
+    from ..engine.simulate import Result
 
 __all__ = [
     "COLUMNS",
