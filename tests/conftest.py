@@ -43,7 +43,12 @@ LONGEST_FIRST = ("test_readme.py", "test_store_faults.py", "test_reader_swap.py"
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """Put the files of :data:`LONGEST_FIRST` first (the order within a file is kept)."""
+    """In a test worker (pytest-xdist), put the files of :data:`LONGEST_FIRST` first (the
+    order within a file is kept). A run in one process keeps the order of its command line:
+    ``make mutants`` puts the tests of the mutated module first and stops at the first
+    failure (``-x``), so the long files must not run before them."""
+    if not hasattr(config, "workerinput"):
+        return
     rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 

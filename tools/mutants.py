@@ -13,7 +13,9 @@ one reuses the cache):
 
 * the gate, ``python -m pipelines.check`` (paper and scenario golden files), caught when it
   exits non-zero;
-* the fast tests (:data:`FAST_TESTS`, the ``unit`` marker), caught when pytest exits non-zero;
+* the fast tests (:data:`FAST_TESTS`, the ``unit`` marker), the mutated module's own test
+  files first (:func:`first_tests`), stopping at the first failure; caught when pytest exits
+  non-zero;
 
 each under a time limit (a timeout counts as not caught, and is said so in ``reason``). The
 table (one row per mutant: id, file, description, equivalent, equivalence argument, caught by
@@ -255,6 +257,21 @@ def _tests_reason(rc, out: str) -> str:
     return f"tests: {m[1]} {m[2]}" if m else f"tests: exit {rc}"
 
 
+def first_tests(file: str, root=ROOT) -> list[str]:
+    """The test files of the mutated module ``file`` (named after it, python-control's
+    way: ``stppc/model/controller.py`` -> ``tests/test_controller.py``; a design module ->
+    ``tests/test_designs.py``; ``stppc/engine/kernel.py`` -> ``tests/test_engine_kernel.py``),
+    which run before the rest of the fast tests: most mutants fail there in seconds, and
+    ``-x`` then skips the kernel variants the rest would compile."""
+    path = Path(file)
+    stem, package = path.stem, path.parent.name
+    names = [f"test_{stem}.py", f"test_{package}_{stem}.py", f"test_{package}.py"]
+    found = [f"tests/{n}" for n in names if (root / "tests" / n).is_file()]
+    found += sorted(f"tests/{p.name}" for p in (root / "tests").glob(f"test_{stem}_*.py")
+                    if f"tests/{p.name}" not in found)
+    return found
+
+
 def run_mutant(m: Mutant, files, work: Path, python=sys.executable, source=ROOT) -> dict:
     # one path for every mutant: numba's cache locator keys by the source path, so only the
     # compiled-sources key (not the copy's location) decides whether a mutant recompiles
@@ -267,7 +284,8 @@ def run_mutant(m: Mutant, files, work: Path, python=sys.executable, source=ROOT)
     t0 = time.monotonic()
     g_rc, g_out = _run([python, "-m", "pipelines.check"], dest, GATE_TIMEOUT_S)
     t_rc, t_out = _run([python, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
-                        *FAST_TESTS], dest, TESTS_TIMEOUT_S)
+                        *FAST_TESTS, *first_tests(m.file, dest), "tests"], dest,
+                       TESTS_TIMEOUT_S)
     shutil.rmtree(dest, ignore_errors=True)
     reasons = [r for r in (_gate_reason(g_rc, g_out), _tests_reason(t_rc, t_out)) if r]
     return {"mutant_id": m.id, "file": m.file, "description": m.description,
