@@ -33,3 +33,21 @@ def test_every_mutated_module_has_its_own_tests_to_run_first():
     h = _harness()
     bare = sorted({m.file for m in h.MUTANTS if not h.first_tests(m.file)})
     assert not bare, f"no tests/test_<module>.py for {bare}"
+
+
+def test_the_tests_run_in_the_order_given(tmp_path):
+    """pytest collects the files in the order of :func:`tests_in_order` (the mutated module's
+    tests first), every test file once."""
+    import subprocess
+
+    h = _harness()
+    order = h.tests_in_order("stppc/model/controller.py")
+    assert order[0] == "tests/test_controller.py" and len(order) == len(set(order))
+    assert set(order) == {f"tests/{p.name}" for p in (ROOT / "tests").glob("test_*.py")}
+    # three light files, not in the order of their names (which a directory would give)
+    picked = ["tests/test_mutants.py", "tests/test_layers.py", "tests/test_makefile.py"]
+    out = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q",
+                          "-p", "no:cacheprovider", *picked], cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout
+    files = list(dict.fromkeys(ln.split("::")[0] for ln in out.splitlines() if "::" in ln))
+    assert files == picked

@@ -272,6 +272,15 @@ def first_tests(file: str, root=ROOT) -> list[str]:
     return found
 
 
+def tests_in_order(file: str, root=ROOT) -> list[str]:
+    """Every test file, those of :func:`first_tests` first, then the others by name: named
+    one by one, as pytest keeps the order of the files it is given (not of a file given
+    beside its directory, which it collects in the directory's order)."""
+    first = first_tests(file, root)
+    rest = sorted(f"tests/{p.name}" for p in (root / "tests").glob("test_*.py"))
+    return first + [f for f in rest if f not in first]
+
+
 def run_mutant(m: Mutant, files, work: Path, python=sys.executable, source=ROOT) -> dict:
     # one path for every mutant: numba's cache locator keys by the source path, so only the
     # compiled-sources key (not the copy's location) decides whether a mutant recompiles
@@ -284,8 +293,7 @@ def run_mutant(m: Mutant, files, work: Path, python=sys.executable, source=ROOT)
     t0 = time.monotonic()
     g_rc, g_out = _run([python, "-m", "pipelines.check"], dest, GATE_TIMEOUT_S)
     t_rc, t_out = _run([python, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
-                        *FAST_TESTS, *first_tests(m.file, dest), "tests"], dest,
-                       TESTS_TIMEOUT_S)
+                        *FAST_TESTS, *tests_in_order(m.file, dest)], dest, TESTS_TIMEOUT_S)
     shutil.rmtree(dest, ignore_errors=True)
     reasons = [r for r in (_gate_reason(g_rc, g_out), _tests_reason(t_rc, t_out)) if r]
     return {"mutant_id": m.id, "file": m.file, "description": m.description,
