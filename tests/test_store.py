@@ -431,7 +431,7 @@ def test_a_stop_signal_removes_the_open_staging_at_once(tmp_path, monkeypatch):
     open_, committing, theirs = (store.Staging(tmp_path / name, None) for name in "abc")
     committing.committing = True
     store._OPEN[theirs.dir] = (os.getpid() + 1, theirs)
-    monkeypatch.setattr(common, "end_children", list)
+    monkeypatch.setattr(common, "end_children", lambda roots=(): [])
     monkeypatch.setitem(common._STOP, "signum", None)
     try:
         with pytest.raises(common.Interrupted):
