@@ -56,12 +56,12 @@ reproduce: $(STAMP)
 # kernels are built once before the workers start (tests/conftest.py)
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
 
 # the edit loop: the equation, metric and claim tests (marker unit) but the exhaustive sweeps
 # marked slow, on the same workers as make test (make mutants runs every unit test)
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "unit and not slow" -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+	$(PY) -m pytest -q -m "unit and not slow" -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
 
 bench: $(STAMP)
 	$(PY) -m stppc.analysis.bench

@@ -772,8 +772,9 @@ def discard_staging_of(pids, roots) -> list[Path]:
     the runs under ``roots`` (each root's own sidecar and every sidecar inside the root):
     for a parent that had to kill its children (a sweep's workers) with SIGKILL, because
     their own stop handler (:func:`discard_open_staging`) did not run in time. Only the dead
-    writers' directories go (the pid is in the name); a commit they cut short is left to
-    :func:`recover`. Returns the directories removed."""
+    writers' directories go (the pid is in the name), never a live writer's; the old run
+    that a commit cut short between its renames set aside stays for :func:`recover` to put
+    back. Returns the directories removed."""
     heads = tuple(f"{STAGING_PREFIX}{host_name()}~{int(pid)}~" for pid in pids)
     if not heads:
         return []
