@@ -34,10 +34,10 @@ def pytest_configure(config):
 
 
 #: The files that take longest (tens of seconds to minutes each), longest first: they start
-#: first, so that with ``--dist loadfile`` (and ``--no-loadscope-reorder``: else xdist hands out
-#: the files with the most tests first, which puts these last) the short files fill the gaps at
-#: the end instead of
-#: one long file running alone on one worker after the other has finished.
+#: first, so that with ``--dist loadfile`` the short files fill the gaps at the end instead of
+#: one long file running alone on one worker after the other has finished. The Makefile passes
+#: ``--no-loadscope-reorder``: else xdist hands out the files with the most tests first, which
+#: put these, with few tests each, last (626 s against 530 s for a warm ``make test``).
 LONGEST_FIRST = ("test_readme.py", "test_store_faults.py", "test_reader_swap.py",
                  "test_launchers.py", "test_reproduce.py", "test_interrupt.py",
                  "test_ablation.py", "test_gate.py", "test_reliability.py", "test_report.py",
