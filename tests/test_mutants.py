@@ -1,6 +1,8 @@
 """The mutation harness's own logic (tools/mutants.py), without running a mutant."""
 
+import functools
 import importlib.util
+import subprocess
 import sys
 from pathlib import Path
 
@@ -11,6 +13,7 @@ pytestmark = [pytest.mark.unit]
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@functools.cache
 def _harness():
     spec = importlib.util.spec_from_file_location("mutants", ROOT / "tools" / "mutants.py")
     mod = sys.modules.setdefault("mutants", importlib.util.module_from_spec(spec))
@@ -35,11 +38,9 @@ def test_every_mutated_module_has_its_own_tests_to_run_first():
     assert not bare, f"no tests/test_<module>.py for {bare}"
 
 
-def test_the_tests_run_in_the_order_given(tmp_path):
+def test_the_tests_run_in_the_order_given():
     """pytest collects the files in the order of :func:`tests_in_order` (the mutated module's
     tests first), every test file once."""
-    import subprocess
-
     h = _harness()
     order = h.tests_in_order("stppc/model/controller.py")
     assert order[0] == "tests/test_controller.py" and len(order) == len(set(order))
