@@ -9,11 +9,13 @@ export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 
-.PHONY: help install reproduce test test-fast bench simulate compare ablate figures report notebook check golden robustness tradeoff frontier lint clean mutants
+.PHONY: help install reproduce test test-slow test-full test-fast bench simulate compare ablate figures report notebook check golden robustness tradeoff frontier lint clean mutants
 
 help:
 	@echo "make reproduce  - every stage of the paper reproduction, then the report (NAME=, ARGS=, FORCE=1)"
-	@echo "make test       - the whole test suite, what CI runs (TEST_WORKERS=2, ARGS= for pytest)"
+	@echo "make test       - the test loop: every test but the slow sweeps (TEST_WORKERS=2, ARGS= for pytest)"
+	@echo "make test-slow  - the slow sweeps (README walk, kills at every write point); CI runs both"
+	@echo "make test-full  - make test and make test-slow in one run"
 	@echo "make test-fast  - the unit tests but the slow sweeps (equations, metrics, claims; about half a minute)"
 	@echo "make simulate   - the simulate stage into results/paper/simulate (ARGS= Hydra overrides)"
 	@echo "make compare    - STPPC against the baseline and the benchmark designs into results/paper/compare"
@@ -52,16 +54,29 @@ install: $(STAMP)
 reproduce: $(STAMP)
 	$(PY) -m pipelines.reproduce $(if $(NAME),--name $(NAME)) $(if $(filter 1 yes true,$(FORCE)),--replace) $(ARGS)
 
-# the full suite, two workers (one per core), each test file on one worker; the compiled
-# kernels are built once before the workers start (tests/conftest.py)
+# the test loop: every test but those marked slow, two workers (one per core), each test file
+# on one worker; the compiled kernels are built once before the workers start (tests/conftest.py)
 TEST_WORKERS ?= 2
+XDIST := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+# the tests start many interpreters; with PYTHONDONTWRITEBYTECODE set each would compile the
+# project's sources again (collection alone: 14 s against 6 s with bytecode)
+test test-slow test-full test-fast: export PYTHONDONTWRITEBYTECODE =
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
+	$(PY) -m pytest -q -m "not slow" $(XDIST) $(ARGS)
+
+# the long sweeps marked slow (the README walk, a kill at every write point, the reader swap,
+# the launchers' sweeps, the full report); .ci/run runs them after make test
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow $(XDIST) $(ARGS)
+
+# make test and make test-slow in one pytest run
+test-full: $(STAMP)
+	$(PY) -m pytest -q $(XDIST) $(ARGS)
 
 # the edit loop: the equation, metric and claim tests (marker unit) but the exhaustive sweeps
 # marked slow, on the same workers as make test (make mutants runs every unit test)
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "unit and not slow" -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
+	$(PY) -m pytest -q -m "unit and not slow" $(XDIST) $(ARGS)
 
 bench: $(STAMP)
 	$(PY) -m stppc.analysis.bench

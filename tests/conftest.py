@@ -33,15 +33,17 @@ def pytest_configure(config):
         del os.environ["NUMBA_THREADING_LAYER"]
 
 
-#: The files that take longest (tens of seconds to minutes each), longest first: they start
-#: first, so that with ``--dist loadfile`` the short files fill the gaps at the end instead of
-#: one long file running alone on one worker after the other has finished. The Makefile passes
-#: ``--no-loadscope-reorder``: else xdist hands out the files with the most tests first, which
-#: put these, with few tests each, last (626 s against 530 s for a warm ``make test``).
-LONGEST_FIRST = ("test_readme.py", "test_store_faults.py", "test_reader_swap.py",
-                 "test_launchers.py", "test_reproduce.py", "test_interrupt.py",
-                 "test_ablation.py", "test_gate.py", "test_reliability.py", "test_report.py",
-                 "test_config_key.py")
+#: The files that take longest (tens of seconds to minutes each, in ``make test`` or in
+#: ``make test-slow``), longest first: they start first, so that with ``--dist loadfile`` the
+#: short files fill the gaps at the end instead of one long file running alone on one worker
+#: after the other has finished. The Makefile passes ``--no-loadscope-reorder``: else xdist
+#: hands out the files with the most tests first, which put these, with few tests each, last
+#: (626 s against 530 s for a warm run of the whole suite).
+LONGEST_FIRST = ("test_store_faults.py", "test_readme.py", "test_reader_swap.py",
+                 "test_interrupt.py", "test_launchers.py", "test_reliability.py",
+                 "test_report.py", "test_designs.py", "test_config_key.py", "test_bad_input.py",
+                 "test_store_cli.py", "test_tradeoff.py", "test_frontier.py", "test_api.py",
+                 "test_ablation.py", "test_reproduce.py", "test_gate.py", "test_guards.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

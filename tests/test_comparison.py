@@ -6,7 +6,7 @@ from stppc.analysis import claims, comparison
 from stppc.errors import ConfigError
 from stppc.stages.compare import compare_stage
 from stppc.store import io, tracking
-from tests.stage_configs import compose_stage, run_module
+from tests.stage_configs import compose_stage, run_cli
 
 pytestmark = [pytest.mark.cli]
 
@@ -87,12 +87,12 @@ def test_bad_input_raises_before_simulating(compare_cfg, tmp_path):
 
 def test_cli_writes_stage_and_rejects_bad_input(tmp_path):
     out = tmp_path / "cmp"
-    p = run_module("pipelines.compare", f"out_dir={out}", "variants=false", "solver.t_end=2")
+    p = run_cli("pipelines.compare", f"out_dir={out}", "variants=false", "solver.t_end=2")
     assert p.returncode == 0, p.stderr
     assert {"trajectories.parquet", "metrics.parquet", "claims.parquet", "run.json"} <= {
         f.name for f in out.iterdir()}
     bad = tmp_path / "bad"
-    p = run_module("pipelines.compare", f"out_dir={bad}", "saturation.u_max=-1")
+    p = run_cli("pipelines.compare", f"out_dir={bad}", "saturation.u_max=-1")
     assert p.returncode == 2
     assert "saturation.u_max" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert not bad.exists()

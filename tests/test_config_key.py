@@ -161,7 +161,7 @@ def _options(group: str) -> list[str]:
     return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
-@pytest.mark.slow  # an exhaustive sweep (8 s): make test runs it, make test-fast does not
+@pytest.mark.slow  # an exhaustive sweep (8 s): make test-slow runs it
 @pytest.mark.timeout(120)
 def test_every_group_choice_changes_the_key(session):
     """Through composition: every option of every group must reach the plain config the key
@@ -183,7 +183,7 @@ def _off_default(group: str) -> str:
                 or o == _options(group)[-1])
 
 
-@pytest.mark.slow  # an exhaustive sweep (3-5 s per stage): make test runs it, not test-fast
+@pytest.mark.slow  # an exhaustive sweep (3-5 s per stage): make test-slow runs it
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("stage", ["compare", "ablate", "robustness", "tradeoff", "frontier"])
 def test_a_group_choice_changes_every_stages_key(session, stage):

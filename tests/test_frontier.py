@@ -18,7 +18,7 @@ from stppc.analysis import frontier as fr
 from stppc.errors import ConfigError
 from stppc.store import osutil, tracking
 from stppc.store.chunks import ChunkStore
-from tests.stage_configs import compose_stage, run_module
+from tests.stage_configs import compose_stage, run_cli
 
 #: A small study: 16 points in 4 chunks of 4, 2 s of simulated time.
 SMALL = ["frontier.samples=16", "frontier.chunk=4", "solver.t_end=2.0",
@@ -120,7 +120,7 @@ def test_bad_settings_name_the_key(override, key):
 @pytest.mark.timeout(300)
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "frontier"
-    r = run_module("pipelines.frontier", "frontier.runner=spark", f"out_dir={out}")
+    r = run_cli("pipelines.frontier", "frontier.runner=spark", f"out_dir={out}")
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "frontier.runner" in lines[0] and "spark" in lines[0], r.stderr

@@ -250,7 +250,11 @@ def test_a_writer_waiting_on_the_lock_stops_in_one_line(good, tmp_path, sig):
 
 # ------------------------------------------------------------------ sweeps and their workers
 @pytest.mark.timeout(500)
-@pytest.mark.parametrize("sig, group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+@pytest.mark.parametrize("sig, group", [
+    # a SIGTERM to the driver alone (a scheduler's stop) is the slower case: make test-slow
+    pytest.param(signal.SIGTERM, False, marks=pytest.mark.slow),
+    (signal.SIGINT, True),  # a Ctrl-C to the whole process group
+])
 def test_joblib_sweep_interrupted_ends_every_worker(tmp_path, sig, group):
     sweep = tmp_path / "sweep"
     # a real driving process, as a user's: a forked one leaves loky's resource tracker to

@@ -16,7 +16,22 @@ import pytest
 from stppc.store import commit as store
 from stppc.store import io, mlflow_export, runs, tracking
 
-mlflow = pytest.importorskip("mlflow")
+
+class _LazyMlflow:
+    """``mlflow``, imported by the first test that uses it (skipped when it is missing): its
+    import takes about 1.7 s, which every test worker would otherwise pay at collection."""
+
+    def __getattr__(self, name):
+        return getattr(pytest.importorskip("mlflow"), name)
+
+
+mlflow = _LazyMlflow()
+
+
+@pytest.fixture(autouse=True)
+def _needs_mlflow():
+    """Every test here is skipped when the optional package is missing."""
+    pytest.importorskip("mlflow")
 
 pytestmark = [pytest.mark.cli]
 

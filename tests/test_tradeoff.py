@@ -13,7 +13,7 @@ from stppc.analysis import robustness as rob
 from stppc.analysis import tradeoff as tr
 from stppc.errors import ConfigError
 from stppc.store import io
-from tests.stage_configs import compose_stage, run_module
+from tests.stage_configs import compose_stage, run_cli
 
 pytestmark = [pytest.mark.cli]
 
@@ -136,7 +136,7 @@ SMALL = ["tradeoff.b_l=[0.5,5.0]", "tradeoff.b_u=[0.5]", "robustness.samples=2",
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("tradeoff") / "run"
-    r = run_module("pipelines.tradeoff", f"out_dir={out}", *SMALL)
+    r = run_cli("pipelines.tradeoff", f"out_dir={out}", *SMALL)
     assert r.returncode == 0, r.stderr
     return out, r
 
@@ -187,7 +187,7 @@ def test_paper_tuning_present_and_flagged(small_run):
 
 def test_rerun_is_reused(small_run):
     out, _ = small_run
-    r = run_module("pipelines.tradeoff", f"out_dir={out}", *SMALL)
+    r = run_cli("pipelines.tradeoff", f"out_dir={out}", *SMALL)
     assert r.returncode == 0 and "(reused)" in r.stdout
 
 
@@ -195,7 +195,7 @@ def test_rerun_is_reused(small_run):
                                       "robustness.samples=3"])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, override):
     out = tmp_path / "run"
-    r = run_module("pipelines.tradeoff", f"out_dir={out}", *SMALL, override)
+    r = run_cli("pipelines.tradeoff", f"out_dir={out}", *SMALL, override)
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:"), r.stderr
