@@ -70,18 +70,33 @@ def cfg(paper_cfg):
 # --------------------------------------------------------------------------- compile once
 
 #: The compiled kernel variants the suite runs: (name, system order, how it runs: a key of
-#: :func:`run_variant`). numba compiles on one core, and each variant takes tens of seconds
-#: cold; compiled here, in parallel processes, before the test workers start, no worker waits
-#: on another's compile and no two workers compile the same kernel.
+#: :func:`run_variant`, CPU seconds of its compile measured cold on one core, in one process
+#: after the variants before it in a chain of :func:`compile_chains`). numba compiles on one
+#: core, and each variant takes tens of seconds cold; compiled here, in one process per core,
+#: before the test workers start, no worker waits on another's compile and no two workers
+#: compile the same kernel.
 KERNEL_VARIANTS = (
-    ("rk4_chunk", 2, "parallel"),
-    ("rk4_chunk_serial", 2, "serial"),
-    ("rk4_chunk", 3, "parallel"),
-    ("rk4_chunk_serial", 3, "serial"),
-    ("rhs_flat", 2, "solve_ivp"),
+    ("rk4_chunk", 2, "parallel", 53),
+    ("rk4_chunk_serial", 2, "serial", 27),
+    ("rk4_chunk", 3, "parallel", 50),
+    ("rk4_chunk_serial", 3, "serial", 23),
+    ("rhs_flat", 2, "solve_ivp", 19),
     # the textbook RK4 the fused kernel is checked against (tests/test_engine_kernel.py)
-    ("textbook_rk4", 2, "reference"),
+    ("textbook_rk4", 2, "reference", 20),
 )
+
+
+def compile_chains(variants, n_proc: int) -> list[list]:
+    """``variants`` (rows of :data:`KERNEL_VARIANTS`) in at most ``n_proc`` chains of about
+    equal compile time (the longest first, each to the chain with the least so far), each
+    chain cheapest first. One process compiles a chain in order: every variant calls the
+    right-hand side ``closed_loop_rhs`` (the initial state, ``solve_ivp``), which the chain's
+    first, cheap variant compiles and the rest then load from numba's cache. Six processes,
+    one per variant, each compiled it again: 170 s against about 100 s on 2 cores."""
+    chains = [[] for _ in range(max(1, min(n_proc, len(variants))))]
+    for v in sorted(variants, key=lambda v: -v[3]):
+        min(chains, key=lambda c: sum(w[3] for w in c)).append(v)
+    return [sorted(c, key=lambda v: v[3]) for c in chains if c]
 
 
 def run_variant(how: str, prob) -> None:
@@ -99,14 +114,23 @@ def run_variant(how: str, prob) -> None:
         run_rk4(prob, parallel=how == "parallel", progress=False)
 
 
-#: A precompile process: the variant ``sys.argv[2]`` on the config in the file ``sys.argv[1]``.
+#: A precompile process: the variants ``how:order`` of ``sys.argv[2:]`` in that order, on the
+#: configs of the JSON file ``sys.argv[1]`` (order -> config); prints ``ok <i>`` for each
+#: compiled, the error's last line for each that failed, and goes on.
 _PRECOMPILE = """\
-import json, sys
+import json, sys, traceback
 sys.path.insert(0, {root!r})  # the tests package
 from stppc.config.scenario import build_problem
 from tests.conftest import run_variant
 with open(sys.argv[1]) as fh:
-    run_variant(sys.argv[2], build_problem(json.load(fh)))
+    cfgs = json.load(fh)
+for k, what in enumerate(sys.argv[2:]):
+    how, order = what.split(":")
+    try:
+        run_variant(how, build_problem(cfgs[order]))
+        print("ok", k, flush=True)
+    except Exception:
+        print(traceback.format_exc().strip().splitlines()[-1], file=sys.stderr, flush=True)
 """
 
 
@@ -135,7 +159,7 @@ def load_kernels() -> None:
             return
         from stppc.config.scenario import build_problem
 
-        for _name, order, how in KERNEL_VARIANTS:
+        for _name, order, how, _cost in KERNEL_VARIANTS:
             if how != "reference":  # run in the test process only, never in a child
                 run_variant(how, build_problem(variant_config(order)))
         _LOADED.add(os.getpid())
@@ -147,9 +171,9 @@ def _variant_cached(cache_dir: Path, name: str, order: int) -> bool:
 
 
 def precompile_kernels(tmp_dir: Path) -> list[str]:
-    """Compile every kernel variant of :data:`KERNEL_VARIANTS` not yet in numba's cache, all
-    at once in their own processes; returns the variants compiled (their errors, if any, are
-    left to the tests that use them)."""
+    """Compile every kernel variant of :data:`KERNEL_VARIANTS` not yet in numba's cache, in
+    one process per core (:func:`compile_chains`); returns the variants compiled (the errors
+    of the others, if any, are left to the tests that use them)."""
     import json
     import subprocess
     import sys
@@ -161,26 +185,32 @@ def precompile_kernels(tmp_dir: Path) -> list[str]:
     cache = Path(numba.config.CACHE_DIR or "")
     if not numba.config.CACHE_DIR:
         return []
-    procs, done = [], []
+    missing = [v for v in KERNEL_VARIANTS if not _variant_cached(cache, v[0], v[1])]
+    if not missing:
+        return []
     script = tmp_dir / "precompile.py"
     script.write_text(_PRECOMPILE.format(root=str(Path(__file__).resolve().parent.parent)))
-    for name, order, how in KERNEL_VARIANTS:
-        if _variant_cached(cache, name, order):
-            continue
-        cfg_file = tmp_dir / f"precompile-{name}-{order}.json"
-        cfg_file.write_text(json.dumps(variant_config(order)))
-        err = open(tmp_dir / f"precompile-{name}-{order}.err", "w+")  # noqa: SIM115 (open while it runs)
-        procs.append((f"{name}(n={order})", err, subprocess.Popen(
-            [sys.executable, str(script), str(cfg_file), how], env={**os.environ,
-             "STPPC_PROGRESS": "0"}, stdout=subprocess.DEVNULL, stderr=err)))
-    for what, err, p in procs:
-        if p.wait() == 0:
-            done.append(what)
-        else:  # the tests that use it compile it (and show the error)
-            err.seek(0)
-            last = (err.read().strip().splitlines() or ["?"])[-1]
-            print(f"\nprecompile of {what} failed (exit {p.returncode}): {last}")
+    cfg_file = tmp_dir / "precompile-configs.json"
+    cfg_file.write_text(json.dumps({str(n): variant_config(n) for n in {v[1] for v in missing}}))
+    procs, done = [], []
+    for k, chain in enumerate(compile_chains(missing, os.cpu_count() or 1)):
+        err = open(tmp_dir / f"precompile-{k}.err", "w+")  # noqa: SIM115 (open while it runs)
+        procs.append((chain, err, subprocess.Popen(
+            [sys.executable, str(script), str(cfg_file), *(f"{v[2]}:{v[1]}" for v in chain)],
+            env={**os.environ, "STPPC_PROGRESS": "0"}, stdout=subprocess.PIPE, stderr=err,
+            text=True)))
+    for chain, err, p in procs:
+        ok = {int(ln.split()[1]) for ln in p.communicate()[0].splitlines()
+              if ln.startswith("ok ")}
+        err.seek(0)
+        errors = err.read().strip().splitlines()
         err.close()
+        for k, (name, order, *_) in enumerate(chain):
+            if k in ok:
+                done.append(f"{name}(n={order})")
+            else:  # the tests that use it compile it (and show the error)
+                print(f"\nprecompile of {name}(n={order}) failed (exit {p.returncode}): "
+                      f"{(errors or ['?'])[-1]}")
     return done
 
 
