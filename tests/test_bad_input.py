@@ -128,8 +128,10 @@ def test_bad_input_stops_with_one_line_and_writes_nothing(outcomes, case, overri
 
 
 #: Cases also run as real processes: an error of Hydra's parsing, one of the schema, one of
-#: the problem builder (inside the task).
-END_TO_END = ["syntax-unclosed-list", "type-float-from-text", "no-spanning-tree"]
+#: the problem builder (inside the task, the deepest of the three: make test runs it; the
+#: other two, which fail earlier on the same start-up path, run in make test-slow).
+END_TO_END = [pytest.param("syntax-unclosed-list", marks=pytest.mark.slow),
+              pytest.param("type-float-from-text", marks=pytest.mark.slow), "no-spanning-tree"]
 
 
 @pytest.mark.parametrize("case", END_TO_END)
