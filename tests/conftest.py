@@ -76,9 +76,10 @@ def cfg(paper_cfg):
 #: before the test workers start, no worker waits on another's compile and no two workers
 #: compile the same kernel.
 KERNEL_VARIANTS = (
-    # the serial RK4 kernel of an order is its parallel one on one thread: compiled with it
     ("rk4_chunk", 2, "parallel", 53),
+    ("rk4_chunk_serial", 2, "serial", 27),
     ("rk4_chunk", 3, "parallel", 50),
+    ("rk4_chunk_serial", 3, "serial", 23),
     ("rhs_flat", 2, "solve_ivp", 19),
     # the textbook RK4 the fused kernel is checked against (tests/test_engine_kernel.py)
     ("textbook_rk4", 2, "reference", 20),

@@ -161,10 +161,9 @@ def test_each_order_has_its_own_kernel_cache_index():
     base = numba.config.CACHE_DIR
     assert base  # set by the package in a source checkout
     for n in (1, 2, 3):
-        par, ser = rk4_chunk_kernels(n)
-        assert ser.kernel is par  # the serial kernel is the parallel one on one thread
-        path = Path(par._cache._cache_path)
-        assert path.parent == Path(base) / f"order{n}", path
+        for kern in rk4_chunk_kernels(n):
+            path = Path(kern._cache._cache_path)
+            assert path.parent == Path(base) / f"order{n}", path
     assert numba.config.CACHE_DIR == base
 
 

@@ -339,8 +339,7 @@ def bench_paper_run(cfg: dict, sizes: Sizes) -> tuple[list, dict]:
         _row("paper_run", "peak_rss", mem.mib, "MiB", "RK4 run", N=N, n=p.order),
         _row("paper_run", "peak_rss_lsoda", mem_l.mib, "MiB", "LSODA", N=N, n=p.order),
     ]
-    # a batch of one on numba's threads against one thread (the same kernel): what the
-    # thread pool costs a single run
+    # prange overhead on a batch of one (simulate.py runs single runs with parallel=False)
     t_par = np.median(_timed(lambda: run_rk4(p, parallel=True), sizes.repeats))
     rows.append(_row("paper_run", "time_per_run_parallel_kernel", t_par, "s",
                      "rk4_batch (prange) with B=1", "serial kernel", t_rk4, t_par / t_rk4,

@@ -846,15 +846,14 @@ def rk4_chunk_kernels(n: int):
 
     Returns
     -------
-    rk4_chunk, rk4_chunk_serial : numba dispatcher, callable
+    rk4_chunk, rk4_chunk_serial : numba dispatchers
         ``f(t0, dt, n_steps, stride, k0, k1, gains, agent, scen, flags, dist, indptr,
         indices, weights, pins, out, status, X)``: steps ``k0 <= k < k1`` of every member
         (parameter set b uses ``gains[b]``, ... and writes ``out[b]``, ``status[b]``);
         ``X`` (B, N, 6n+1) carries the states from one chunk to the next (set from the
         initial state when ``k0 == 0``), ``status`` the outcome and sample count. A member
         stopped in an earlier chunk is skipped. ``rk4_chunk`` runs the batch in parallel
-        (numba prange), ``rk4_chunk_serial`` is the same kernel on one thread
-        (:func:`on_one_thread`).
+        (numba prange), ``rk4_chunk_serial`` on one thread.
     """
     order = int(n)
     with order_cache_dir(order):
@@ -890,30 +889,14 @@ def _rk4_chunk_kernels(order: int):
             _run_member(b, t0, dt, n_steps, stride, k0, k1, gains, agent, scen, flags,
                         dist, indptr, indices, weights, pins, out, status, X, order)
 
-    return rk4_chunk, on_one_thread(rk4_chunk)
+    @njit(**KERNEL_OPTIONS)
+    def rk4_chunk_serial(t0, dt, n_steps, stride, k0, k1, gains, agent, scen, flags, dist,
+                         indptr, indices, weights, pins, out, status, X):
+        for b in range(gains.shape[0]):
+            _run_member(b, t0, dt, n_steps, stride, k0, k1, gains, agent, scen, flags,
+                        dist, indptr, indices, weights, pins, out, status, X, order)
 
-
-def on_one_thread(kern):
-    """The prange kernel ``kern`` run on one thread: the serial kernel.
-
-    The same machine code as the parallel kernel, not a second compile of the member's body
-    without prange: that took about a third of a cold compile of an order's two kernels
-    (27 of 80 s), and it is the slower code, because numba marks the arguments of a prange
-    body noalias (``make bench``: 35.7 ms per paper run against 30.4 ms for the prange
-    kernel on a batch of one; results identical for every design, tested). numba's thread
-    count is per calling thread; the caller's is restored afterwards."""
-
-    def serial(*args):
-        prev = numba.get_num_threads()
-        numba.set_num_threads(1)
-        try:
-            return kern(*args)
-        finally:
-            numba.set_num_threads(prev)
-
-    serial.kernel = kern
-    serial.__doc__ = f"{kern.__name__} on one thread ({on_one_thread.__qualname__})."
-    return serial
+    return rk4_chunk, rk4_chunk_serial
 
 
 @njit(inline='always', **KERNEL_OPTIONS)
