@@ -92,7 +92,8 @@ def compile_chains(variants, n_proc: int) -> list[list]:
     chain cheapest first. One process compiles a chain in order: every variant calls the
     right-hand side ``closed_loop_rhs`` (the initial state, ``solve_ivp``), which the chain's
     first, cheap variant compiles and the rest then load from numba's cache. Six processes,
-    one per variant, each compiled it again: 170 s against about 100 s on 2 cores."""
+    one per variant, each compiled it again: 170 s cold on 2 cores, against 111-159 s in chains
+    (measured on four fresh clones)."""
     chains = [[] for _ in range(max(1, min(n_proc, len(variants))))]
     for v in sorted(variants, key=lambda v: -v[3]):
         min(chains, key=lambda c: sum(w[3] for w in c)).append(v)
