@@ -117,7 +117,7 @@ def run_variant(how: str, prob) -> None:
 
 #: A precompile process: the variants ``how:order`` of ``sys.argv[2:]`` in that order, on the
 #: configs of the JSON file ``sys.argv[1]`` (order -> config); prints ``ok <i>`` for each
-#: compiled, the error's last line for each that failed, and goes on.
+#: compiled, ``failed <i> <last line of the error>`` for each that failed, and goes on.
 _PRECOMPILE = """\
 import json, sys, traceback
 sys.path.insert(0, {root!r})  # the tests package
@@ -131,7 +131,7 @@ for k, what in enumerate(sys.argv[2:]):
         run_variant(how, build_problem(cfgs[order]))
         print("ok", k, flush=True)
     except Exception:
-        print(traceback.format_exc().strip().splitlines()[-1], file=sys.stderr, flush=True)
+        print("failed", k, traceback.format_exc().strip().splitlines()[-1], flush=True)
 """
 
 
@@ -194,24 +194,24 @@ def precompile_kernels(tmp_dir: Path) -> list[str]:
     cfg_file = tmp_dir / "precompile-configs.json"
     cfg_file.write_text(json.dumps({str(n): variant_config(n) for n in {v[1] for v in missing}}))
     procs, done = [], []
-    for k, chain in enumerate(compile_chains(missing, os.cpu_count() or 1)):
-        err = open(tmp_dir / f"precompile-{k}.err", "w+")  # noqa: SIM115 (open while it runs)
-        procs.append((chain, err, subprocess.Popen(
+    for chain in compile_chains(missing, os.cpu_count() or 1):
+        procs.append((chain, subprocess.Popen(
             [sys.executable, str(script), str(cfg_file), *(f"{v[2]}:{v[1]}" for v in chain)],
-            env={**os.environ, "STPPC_PROGRESS": "0"}, stdout=subprocess.PIPE, stderr=err,
-            text=True)))
-    for chain, err, p in procs:
-        ok = {int(ln.split()[1]) for ln in p.communicate()[0].splitlines()
-              if ln.startswith("ok ")}
-        err.seek(0)
-        errors = err.read().strip().splitlines()
-        err.close()
+            env={**os.environ, "STPPC_PROGRESS": "0"}, stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL, text=True)))
+    for chain, p in procs:
+        said = {}  # variant index -> "ok" or the error's last line
+        for ln in p.communicate()[0].splitlines():
+            verb, _, rest = ln.partition(" ")
+            if verb in ("ok", "failed"):
+                k, _, why = rest.partition(" ")
+                said[int(k)] = "ok" if verb == "ok" else why
         for k, (name, order, *_) in enumerate(chain):
-            if k in ok:
+            if said.get(k) == "ok":
                 done.append(f"{name}(n={order})")
             else:  # the tests that use it compile it (and show the error)
                 print(f"\nprecompile of {name}(n={order}) failed (exit {p.returncode}): "
-                      f"{(errors or ['?'])[-1]}")
+                      f"{said.get(k, 'the process ended before it')}")
     return done
 
 

@@ -3,6 +3,7 @@ tracking store, read back with MLflow's own search; a second export adds nothing
 run is not exported, bad input is one line."""
 
 import copy
+import importlib
 import json
 import os
 import re
@@ -18,11 +19,12 @@ from stppc.store import io, mlflow_export, runs, tracking
 
 
 class _LazyMlflow:
-    """``mlflow``, imported by the first test that uses it (skipped when it is missing): its
-    import takes about 1.7 s, which every test worker would otherwise pay at collection."""
+    """``mlflow``, imported by the first test that uses it (:func:`_needs_mlflow` skips the
+    tests when it is missing): its import takes about 1.7 s, which every test worker would
+    otherwise pay at collection."""
 
     def __getattr__(self, name):
-        return getattr(pytest.importorskip("mlflow"), name)
+        return getattr(importlib.import_module("mlflow"), name)
 
 
 mlflow = _LazyMlflow()
